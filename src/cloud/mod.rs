@@ -1,0 +1,137 @@
+//! Point clouds, triangle meshes and the file formats they arrive in.
+//!
+//! Everything is in metres and `f32`: sensor data has no more precision than that, and halving
+//! the memory of million-point scenes matters more than the last bits. Pose maths (in
+//! [`crate::geometry`]) is done in `f64`.
+//!
+//! Readers never panic on bad input: every problem is a [`CloudError`] naming the format, the
+//! problem and, for text formats, the line.
+
+use nalgebra::{Point3, Vector3};
+
+/// A set of points with optional per-point unit normals.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PointCloud {
+    pub points: Vec<Point3<f32>>,
+    /// Same length as `points` when present.
+    pub normals: Option<Vec<Vector3<f32>>>,
+}
+
+impl PointCloud {
+    pub fn new(points: Vec<Point3<f32>>) -> Self {
+        Self { points, normals: None }
+    }
+
+    pub fn with_normals(points: Vec<Point3<f32>>, normals: Vec<Vector3<f32>>) -> Self {
+        debug_assert_eq!(points.len(), normals.len());
+        Self { points, normals: Some(normals) }
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Points as plain arrays, the layout the k-d tree and the wire formats use.
+    pub fn as_arrays(&self) -> Vec<[f32; 3]> {
+        self.points.iter().map(|p| [p.x, p.y, p.z]).collect()
+    }
+
+    /// Keeps the points at `indices` (and their normals), in that order.
+    pub fn select(&self, indices: &[usize]) -> PointCloud {
+        PointCloud {
+            points: indices.iter().map(|&i| self.points[i]).collect(),
+            normals: self.normals.as_ref().map(|n| indices.iter().map(|&i| n[i]).collect()),
+        }
+    }
+}
+
+/// A triangle mesh. Polygons from OBJ/PLY are fan-triangulated on read.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Mesh {
+    pub vertices: Vec<Point3<f32>>,
+    /// Per-vertex normals when the file had them.
+    pub normals: Option<Vec<Vector3<f32>>>,
+    /// Vertex indices, counter-clockwise seen from outside.
+    pub faces: Vec<[u32; 3]>,
+}
+
+impl Mesh {
+    /// Unit normal of face `f` from its winding (zero for a degenerate face).
+    pub fn face_normal(&self, f: usize) -> Vector3<f32> {
+        let [a, b, c] = self.triangle(f);
+        let n = (b - a).cross(&(c - a));
+        let l = n.norm();
+        if l > 0.0 { n / l } else { Vector3::zeros() }
+    }
+
+    pub fn face_area(&self, f: usize) -> f32 {
+        let [a, b, c] = self.triangle(f);
+        0.5 * (b - a).cross(&(c - a)).norm()
+    }
+
+    pub fn triangle(&self, f: usize) -> [Point3<f32>; 3] {
+        let [i, j, k] = self.faces[f];
+        [self.vertices[i as usize], self.vertices[j as usize], self.vertices[k as usize]]
+    }
+
+    pub fn surface_area(&self) -> f64 {
+        (0..self.faces.len()).map(|f| self.face_area(f) as f64).sum()
+    }
+}
+
+/// What a file holds: a mesh (it has faces) or a bare point cloud.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Shape {
+    Cloud(PointCloud),
+    Mesh(Mesh),
+}
+
+impl Shape {
+    /// The points of either kind (mesh vertices keep their normals).
+    pub fn into_cloud(self) -> PointCloud {
+        match self {
+            Shape::Cloud(c) => c,
+            Shape::Mesh(m) => PointCloud { points: m.vertices, normals: m.normals },
+        }
+    }
+
+    pub fn num_points(&self) -> usize {
+        match self {
+            Shape::Cloud(c) => c.len(),
+            Shape::Mesh(m) => m.vertices.len(),
+        }
+    }
+}
+
+/// What to do with NaN / infinite coordinates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum NonFinite {
+    /// Fail with [`CloudError::NonFinite`]: the default, because a NaN in a CAD model or a
+    /// scan sent to the service is almost always a bug upstream.
+    #[default]
+    Reject,
+    /// Drop such points. Organized PCL/Kinect clouds mark missing pixels with NaN, so this is
+    /// what a caller reading raw sensor dumps wants. Not allowed for meshes (faces would dangle).
+    Drop,
+}
+
+/// Limits and policies applied while reading; checked before large allocations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReadOptions {
+    /// Most points (vertices) accepted; a header announcing more is rejected before reading.
+    pub max_points: usize,
+    /// Most faces accepted for meshes.
+    pub max_faces: usize,
+    pub non_finite: NonFinite,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        Self { max_points: 20_000_000, max_faces: 20_000_000, non_finite: NonFinite::Reject }
+    }
+}
+
