@@ -4,6 +4,7 @@
 //! bench-kernels` times them on 100k and 1M points.
 
 pub mod kdtree;
+pub mod sampling;
 pub mod transform;
 
 pub use kdtree::{KdIndex, Neighbor};
