@@ -1,6 +1,8 @@
 //! Subcommands of the `focusreg` binary. Each file holds one subcommand's arguments and its
 //! `run`; they are thin: the work happens in the library.
 
+mod bench_kernels;
+
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
 
@@ -12,7 +14,10 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Time the geometry kernels (k-d tree, voxel grid, normals, DBSCAN, ...) on 100k / 1M points.
+    BenchKernels(bench_kernels::Args),
+}
 
 pub fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
@@ -20,7 +25,9 @@ pub fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let result: anyhow::Result<()> = match cli.command {};
+    let result = match cli.command {
+        Command::BenchKernels(a) => bench_kernels::run(a),
+    };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

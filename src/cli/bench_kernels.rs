@@ -1,0 +1,144 @@
+//! `focusreg bench-kernels`: times the geometry kernels on synthetic scan-like clouds.
+//!
+//! The cloud is a depth-image-like wavy surface 0.5 m in front of the camera with about 1 mm
+//! spacing at 100k points, so neighbour counts per query resemble a real 640x480 scan.
+
+use std::time::Instant;
+
+use clap::Args as ClapArgs;
+use focusreg::geometry::ball_query::ball_query;
+use focusreg::geometry::dbscan::dbscan;
+use focusreg::geometry::icp::{IcpParams, IcpTarget, icp_point_to_plane};
+use focusreg::geometry::normals::{NormalParams, estimate_normals};
+use focusreg::geometry::procrustes::weighted_procrustes;
+use focusreg::geometry::transform::{random_rotation, transform_points};
+use focusreg::geometry::voxel::voxel_grid_indexed;
+use focusreg::geometry::{KdIndex, Pose};
+use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+#[derive(ClapArgs, Debug)]
+pub struct Args {
+    /// Cloud sizes to time, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "100000,1000000")]
+    points: Vec<usize>,
+    /// Timed repetitions per kernel (the median is printed).
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
+    /// Worker threads for the parallel kernels (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// A scan-like surface: a height field with bumps over a square sized for ~1 mm spacing at 100k.
+fn scan(n: usize, seed: u64) -> Vec<Point3<f32>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let half = 0.16 * (n as f32 / 100_000.0).sqrt();
+    (0..n)
+        .map(|_| {
+            let (x, y) = (rng.random_range(-half..half), rng.random_range(-half..half));
+            Point3::new(x, y, 0.5 + 0.01 * (40.0 * x).sin() * (30.0 * y).cos())
+        })
+        .collect()
+}
+
+fn median_ms(repeats: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..repeats.max(1))
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(n) = args.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global()?;
+    }
+    println!("threads: {}, repeats: {} (median ms)", rayon::current_num_threads(), args.repeats);
+    println!("{:<34} {:>10} {:>12}", "kernel", "points", "ms");
+    for &n in &args.points {
+        let pts = scan(n, 1);
+        let spacing = 0.32 / 100_000f32.sqrt(); // ~1 mm
+        let row = |name: &str, ms: f64| println!("{name:<34} {n:>10} {ms:>12.1}");
+        let r = args.repeats;
+
+        row("kd-tree build", median_ms(r, || drop(KdIndex::new(&pts))));
+        let index = KdIndex::new(&pts);
+        row(
+            "kNN k=16, every point",
+            median_ms(r, || {
+                use rayon::prelude::*;
+                let total: usize = pts.par_iter().map(|p| index.knn(p, 16).len()).sum();
+                assert_eq!(total, 16 * n);
+            }),
+        );
+        row(
+            "radius 3 mm, every point",
+            median_ms(r, || {
+                use rayon::prelude::*;
+                let total: usize = pts.par_iter().map(|p| index.within(p, 3.0 * spacing).len()).sum();
+                assert!(total >= n);
+            }),
+        );
+        row("voxel grid 2 mm", median_ms(r, || drop(voxel_grid_indexed(&pts, 2.0 * spacing as f64))));
+        row(
+            "normals k=16 (PCA)",
+            median_ms(r, || {
+                drop(estimate_normals(
+                    &pts,
+                    &pts,
+                    &index,
+                    NormalParams { k: 16, radius: None },
+                    Point3::origin(),
+                ))
+            }),
+        );
+        let grid = voxel_grid_indexed(&pts, 2.0 * spacing as f64).points;
+        row("DBSCAN eps 3 mm on 2 mm grid", median_ms(r, || drop(dbscan(&grid, 3.0 * spacing, 4))));
+        row(
+            "ball query r=2 cm cap 4096 x100",
+            median_ms(r, || {
+                for k in 0..100 {
+                    drop(ball_query(&index, &pts[k * (n / 100)], 0.02, 4096, k as u64));
+                }
+            }),
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let gt = Pose::from_parts(Translation3::new(0.01, -0.02, 0.03), random_rotation(&mut rng));
+        let src: Vec<Point3<f32>> = pts.iter().step_by((n / 1000).max(1)).copied().collect();
+        let dst = transform_points(&gt, &src);
+        row(
+            "Procrustes 1000 pairs x100",
+            median_ms(r, || {
+                for _ in 0..100 {
+                    std::hint::black_box(weighted_procrustes(&src, &dst, None));
+                }
+            }),
+        );
+        let normals =
+            estimate_normals(&pts, &pts, &index, NormalParams { k: 16, radius: None }, Point3::origin());
+        let target = IcpTarget { points: &pts, normals: &normals.normals, index: &index };
+        let model: Vec<Point3<f32>> = pts.iter().step_by((n / 2000).max(1)).copied().collect();
+        let init = Pose::from_parts(
+            Translation3::new(0.002, -0.001, 0.001),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 2f64.to_radians()),
+        );
+        row(
+            "ICP point-to-plane 2000 pts",
+            median_ms(r, || {
+                std::hint::black_box(icp_point_to_plane(
+                    &model,
+                    &target,
+                    init,
+                    &IcpParams::for_voxel(2.0 * spacing),
+                ));
+            }),
+        );
+    }
+    Ok(())
+}
