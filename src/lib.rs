@@ -12,3 +12,4 @@
 pub mod cloud;
 pub mod geometry;
 pub mod dataset;
+pub mod eval;

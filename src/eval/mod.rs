@@ -1,0 +1,121 @@
+//! The multi-instance scorer: mean recall (MR), mean precision (MP) and their harmonic mean
+//! (MF) over the scenes of a bench set, one-to-one and symmetry-aware.
+//!
+//! It reproduces the bench's reference scorer `evaluate.py` exactly, last bits included:
+//!
+//! * a ground-truth instance is a *target* when `visib_fract >= min_visib`; a prediction on a
+//!   less visible one is *ignored* (neither true nor false positive);
+//! * a prediction hits an instance when, for some symmetry `S` of the model,
+//!   `RRE(R_pred, R_gt S) <= rre_max_deg` and `RTE <= rte_voxels * voxel_size`;
+//! * predictions are matched in order of decreasing confidence, each to the unused instance with
+//!   the smallest translation error ([`score`]);
+//! * per scene `recall = TP / targets` (1 without targets) and
+//!   `precision = TP / (predictions - ignored hits)` (without counted predictions: 1 if there are
+//!   no targets, else 0); MR and MP average them over scenes, `MF = 2 MR MP / (MR + MP)`;
+//! * a scene whose prediction file is missing or malformed is *failed*: scored as if it had no
+//!   predictions, and counted ([`PredictionFault`]).
+//!
+//! To agree bit for bit, the arithmetic follows the Python code operation by operation on the raw
+//! numbers ([`arith`]), and JSON is read with correctly rounded numbers and Python's leniencies
+//! ([`pyjson`]). Python 3.12 changed how `sum()` adds floats; [`Summation`] selects either.
+
+pub mod arith;
+mod error;
+pub mod predictions;
+pub mod pyjson;
+pub mod report;
+pub mod score;
+
+use std::path::Path;
+
+use serde::Serialize;
+
+pub use arith::Summation;
+pub use error::EvalError;
+pub use predictions::{Prediction, PredictionFault, PredictionFile, ScoredPrediction};
+pub use report::{EvalReport, SceneResult, Summary};
+pub use score::{Match, SceneScore, SceneTruth};
+
+use crate::dataset::{BenchSet, ModelInfo, SceneEntry, SceneGt};
+
+/// Thresholds of the protocol (defaults: evaluate.py's).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EvalOptions {
+    /// Instances less visible than this are ignored (`--min-visib`, 0.25).
+    pub min_visib: f64,
+    /// Largest rotation error of a hit in degrees (`--rre`, 15).
+    pub rre_max_deg: f64,
+    /// Largest translation error of a hit in voxel sizes (`--rte-voxels`, 4).
+    pub rte_voxels: f64,
+    /// Float summation of the Python version to agree with.
+    pub summation: Summation,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self { min_visib: 0.25, rre_max_deg: 15.0, rte_voxels: 4.0, summation: Summation::default() }
+    }
+}
+
+/// Scores the prediction files `pred_dir/<scene>.json` of every scene of `set`.
+pub fn evaluate_set(set: &BenchSet, pred_dir: &Path, opts: &EvalOptions) -> Result<EvalReport, EvalError> {
+    if !pred_dir.is_dir() {
+        return Err(EvalError::PredDir(pred_dir.display().to_string()));
+    }
+    evaluate_with(set, opts, |scene| {
+        predictions::read_for_scoring(&PredictionFile::path_for(pred_dir, &scene.name))
+    })
+}
+
+/// Scores every scene of `set` with the predictions `predictions_for` gives (an `Err` makes the
+/// scene failed), e.g. predictions held in memory.
+pub fn evaluate_with(
+    set: &BenchSet,
+    opts: &EvalOptions,
+    mut predictions_for: impl FnMut(&SceneEntry) -> Result<Vec<ScoredPrediction>, PredictionFault>,
+) -> Result<EvalReport, EvalError> {
+    let models = ExactModels::read(set)?;
+    let mut scenes = Vec::with_capacity(set.scenes.len());
+    for entry in &set.scenes {
+        let (object, truth) = models.truth(entry, opts)?;
+        let (preds, fault) = match predictions_for(entry) {
+            Ok(p) => (p, None),
+            Err(f) => (Vec::new(), Some(f)),
+        };
+        scenes.push(SceneResult {
+            scene: entry.name.clone(),
+            object,
+            score: score::score(&truth, &preds, opts),
+            failed: fault.is_some(),
+            error: fault.map(|f| f.to_string()),
+        });
+    }
+    Ok(EvalReport::new(*opts, scenes))
+}
+
+/// models.json and gt.json read again with correctly rounded numbers (the dataset layer's serde
+/// reader can be one ulp off on 17-digit numbers, where Python is not).
+struct ExactModels {
+    set: BenchSet,
+}
+
+impl ExactModels {
+    fn read(set: &BenchSet) -> Result<Self, EvalError> {
+        let models = pyjson::read_exact(&set.root.join("models").join("models.json"))?;
+        Ok(Self { set: BenchSet { models, ..set.clone() } })
+    }
+
+    /// The object name and the prepared ground truth of a scene.
+    fn truth(&self, entry: &SceneEntry, opts: &EvalOptions) -> Result<(String, SceneTruth), EvalError> {
+        let path = entry.gt_path();
+        let raw = pyjson::read_value(&path)?;
+        if raw.get("instances").is_none() {
+            return Err(EvalError::NoInstances(path.display().to_string()));
+        }
+        let gt: SceneGt = serde_json::from_value(raw.to_serde()).map_err(|e| {
+            crate::dataset::DatasetError::Json { path: path.display().to_string(), source: e }
+        })?;
+        let (name, model): (&str, &ModelInfo) = self.set.model_for(&entry.name, &gt)?;
+        Ok((gt.object_name(), SceneTruth::new(&entry.name, &gt, name, model, opts)?))
+    }
+}
