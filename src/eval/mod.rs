@@ -119,3 +119,57 @@ impl ExactModels {
         Ok((gt.object_name(), SceneTruth::new(&entry.name, &gt, name, model, opts)?))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+
+    fn write(path: &Path, text: &str) {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(path, text).unwrap();
+    }
+
+    const POSE: &str = "[1,0,0,0, 0,1,0,0, 0,0,1,0.5, 0,0,0,1]";
+
+    /// Scenes a..e with one visible instance each; predictions: a exact, b missing, c not JSON,
+    /// d a pose of 15 numbers, e a list instead of an object.
+    #[test]
+    fn bad_prediction_files_fail_their_scene_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let (root, pred) = (dir.path().join("set"), dir.path().join("pred"));
+        write(
+            &root.join("models/models.json"),
+            r#"{"m": {"file": "m.stl", "diameter_m": 0.04, "voxel_size": 0.001}}"#,
+        );
+        for s in ["a", "b", "c", "d", "e"] {
+            let gt =
+                format!(r#"{{"model": "../../models/m.stl", "instances": [{{"id": 0, "pose": {POSE}}}]}}"#);
+            write(&root.join(format!("scenes/{s}/gt.json")), &gt);
+        }
+        write(&pred.join("a.json"), &format!(r#"{{"instances": [{{"pose": {POSE}, "confidence": 1}}]}}"#));
+        write(&pred.join("c.json"), "not json");
+        write(&pred.join("d.json"), r#"{"instances": [{"pose": [1,0,0,0, 0,1,0,0, 0,0,1,0.5, 0,0,0]}]}"#);
+        write(&pred.join("e.json"), "[]");
+        let set = BenchSet::open(&root).unwrap();
+        let rep = evaluate_set(&set, &pred, &EvalOptions::default()).unwrap();
+        let failed: Vec<bool> = rep.scenes.iter().map(|r| r.failed).collect();
+        assert_eq!(failed, [false, true, true, true, true]);
+        for r in &rep.scenes[1..] {
+            assert_eq!(
+                (r.score.predictions, r.score.recall, r.score.precision),
+                (0, 0.0, 0.0),
+                "{}",
+                r.scene
+            );
+            assert!(r.error.is_some());
+        }
+        assert_eq!((rep.overall.mr, rep.overall.mp, rep.overall.failed), (0.2, 0.2, 4));
+        assert!(rep.scenes[3].error.as_deref().unwrap().contains("15 numbers"));
+        assert!(matches!(
+            evaluate_set(&set, &dir.path().join("none"), &EvalOptions::default()),
+            Err(EvalError::PredDir(_))
+        ));
+    }
+}
