@@ -12,3 +12,4 @@
 pub mod cloud;
 pub mod dataset;
 pub mod geometry;
+pub mod eval;

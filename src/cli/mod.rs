@@ -2,6 +2,7 @@
 //! `run`; they are thin: the work happens in the library.
 
 mod bench_kernels;
+mod eval;
 
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
@@ -17,6 +18,8 @@ struct Cli {
 enum Command {
     /// Time the geometry kernels (k-d tree, voxel grid, normals, DBSCAN, ...) on 100k / 1M points.
     BenchKernels(bench_kernels::Args),
+    /// Score prediction files against a bench set's ground truth (MR / MP / MF), as evaluate.py.
+    Eval(eval::Args),
 }
 
 pub fn main() -> std::process::ExitCode {
@@ -27,6 +30,7 @@ pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::BenchKernels(a) => bench_kernels::run(a),
+        Command::Eval(args) => eval::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
