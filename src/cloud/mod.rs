@@ -7,7 +7,30 @@
 //! Readers never panic on bad input: every problem is a [`CloudError`] naming the format, the
 //! problem and, for text formats, the line.
 
+mod detect;
+mod error;
+mod finite;
+mod lzf_block;
+mod obj;
+mod pcd;
+mod ply;
+mod scalar;
+mod stl;
+mod text;
+mod write_util;
+mod xyz;
+
+#[cfg(test)]
+mod fuzz_tests;
+
+use std::path::Path;
+
+pub use detect::{Format, detect_format};
+pub use error::CloudError;
 use nalgebra::{Point3, Vector3};
+pub use pcd::PcdEncoding;
+pub use ply::PlyEncoding;
+pub use stl::StlEncoding;
 
 /// A set of points with optional per-point unit normals.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -107,6 +130,34 @@ impl Shape {
     }
 }
 
+/// A borrowed cloud or mesh, for writers that take either (OBJ).
+#[derive(Debug, Clone, Copy)]
+pub enum ShapeRef<'a> {
+    Cloud(&'a PointCloud),
+    Mesh(&'a Mesh),
+}
+
+impl<'a> From<&'a PointCloud> for ShapeRef<'a> {
+    fn from(c: &'a PointCloud) -> Self {
+        ShapeRef::Cloud(c)
+    }
+}
+
+impl<'a> From<&'a Mesh> for ShapeRef<'a> {
+    fn from(m: &'a Mesh) -> Self {
+        ShapeRef::Mesh(m)
+    }
+}
+
+impl<'a> From<&'a Shape> for ShapeRef<'a> {
+    fn from(s: &'a Shape) -> Self {
+        match s {
+            Shape::Cloud(c) => ShapeRef::Cloud(c),
+            Shape::Mesh(m) => ShapeRef::Mesh(m),
+        }
+    }
+}
+
 /// What to do with NaN / infinite coordinates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum NonFinite {
@@ -135,3 +186,51 @@ impl Default for ReadOptions {
     }
 }
 
+/// Reads a cloud or mesh from memory; the format comes from the content, `hint` (usually the
+/// file extension) only breaks ties such as XYZ vs. OBJ text.
+pub fn read_bytes(bytes: &[u8], hint: Option<Format>, opts: &ReadOptions) -> Result<Shape, CloudError> {
+    if bytes.is_empty() {
+        return Err(CloudError::Empty { format: hint });
+    }
+    let format = detect_format(bytes, hint)?;
+    let shape = match format {
+        Format::Ply => ply::read(bytes, opts)?,
+        Format::Stl => Shape::Mesh(stl::read(bytes, opts)?),
+        Format::Obj => obj::read(bytes, opts)?,
+        Format::Pcd => Shape::Cloud(pcd::read(bytes, opts)?),
+        Format::Xyz => Shape::Cloud(xyz::read(bytes, opts)?),
+    };
+    if shape.num_points() == 0 {
+        return Err(CloudError::Empty { format: Some(format) });
+    }
+    Ok(shape)
+}
+
+/// Reads a file; see [`read_bytes`]. The extension is used only as a hint.
+pub fn read_path(path: &Path, opts: &ReadOptions) -> Result<Shape, CloudError> {
+    let bytes =
+        std::fs::read(path).map_err(|e| CloudError::Io { path: path.display().to_string(), source: e })?;
+    read_bytes(&bytes, Format::from_path(path), opts)
+}
+
+/// Reads a mesh file (STL, OBJ or a PLY with faces).
+pub fn read_mesh(path: &Path, opts: &ReadOptions) -> Result<Mesh, CloudError> {
+    match read_path(path, opts)? {
+        Shape::Mesh(m) => Ok(m),
+        Shape::Cloud(_) => Err(CloudError::NotAMesh { path: path.display().to_string() }),
+    }
+}
+
+/// Reads any supported file as a point cloud (mesh vertices become points).
+pub fn read_cloud(path: &Path, opts: &ReadOptions) -> Result<PointCloud, CloudError> {
+    Ok(read_path(path, opts)?.into_cloud())
+}
+
+/// Writers: one function per format and encoding; they never fail on valid data except for I/O.
+pub mod write {
+    pub use super::obj::write as obj;
+    pub use super::pcd::write as pcd;
+    pub use super::ply::{write_cloud as ply_cloud, write_mesh as ply_mesh};
+    pub use super::stl::write as stl;
+    pub use super::xyz::write as xyz;
+}

@@ -1,0 +1,1 @@
+//! Random mutations of valid files of every format: readers must return, never panic.
