@@ -90,10 +90,10 @@ pub fn detect_format(bytes: &[u8], hint: Option<Format>) -> Result<Format, Cloud
         return Ok(Format::Stl);
     }
     match sniff_text(sample, sample.len() < bytes.len()) {
-        Text::Obj => Ok(Format::Obj),
-        Text::Numbers => Ok(Format::Xyz),
-        Text::Ambiguous => hint.ok_or(CloudError::UnknownFormat { hint }),
-        Text::NotText => match hint {
+        Sniff::Obj => Ok(Format::Obj),
+        Sniff::Numbers => Ok(Format::Xyz),
+        Sniff::Ambiguous => hint.ok_or(CloudError::UnknownFormat { hint }),
+        Sniff::Binary => match hint {
             // A damaged file of a text format stays unknown; a binary one goes to its reader,
             // which names what is wrong (truncated STL, bad PLY magic, ...).
             Some(h) => Ok(h),
@@ -117,51 +117,47 @@ fn looks_like_pcd(sample: &[u8]) -> bool {
     false
 }
 
-enum Text {
+enum Sniff {
     Obj,
     Numbers,
     /// Text, but nothing that tells: only comments or blank lines.
     Ambiguous,
-    NotText,
+    Binary,
 }
 
-/// OBJ if a line starts with an OBJ keyword, numbers if every data line is numeric.
-fn sniff_text(sample: &[u8], cut: bool) -> Text {
+/// OBJ if a line starts with an OBJ keyword; numbers if the first data line is three or more
+/// numbers (a later bad line is then the XYZ reader's error to report, with its line).
+fn sniff_text(sample: &[u8], cut: bool) -> Sniff {
     let mut lines: Vec<&[u8]> = sample.split(|&b| b == b'\n').collect();
     if cut {
         // The last line may be cut in the middle (even in a UTF-8 sequence).
         lines.pop();
     }
-    let mut numbers = 0usize;
+    let mut first = true;
     for line in lines {
         let line = line.trim_ascii();
         // Comments may be in any encoding (Latin-1 exporter names); only data must be UTF-8.
         if line.is_empty() || line.starts_with(b"#") {
             continue;
         }
-        let Ok(line) = std::str::from_utf8(line) else { return Text::NotText };
-        let first = line.split_ascii_whitespace().next().unwrap_or_default();
-        if OBJ_KEYS.contains(&first) {
-            return Text::Obj;
+        let Ok(line) = std::str::from_utf8(line) else { return Sniff::Binary };
+        if line.chars().any(|c| c.is_control() && c != '\t' && c != '\r') {
+            return Sniff::Binary;
         }
-        let fields = line.split(|c: char| c.is_ascii_whitespace() || c == ',').filter(|t| !t.is_empty());
-        let mut n = 0;
-        for t in fields {
-            if t.parse::<f64>().is_err() {
-                return if line.chars().any(|c| c.is_control() && c != '\t' && c != '\r') {
-                    Text::NotText
-                } else {
-                    Text::Ambiguous
-                };
+        let key = line.split_ascii_whitespace().next().unwrap_or_default();
+        if OBJ_KEYS.contains(&key) {
+            return Sniff::Obj;
+        }
+        if std::mem::take(&mut first) {
+            let mut fields =
+                line.split(|c: char| c.is_ascii_whitespace() || c == ',').filter(|t| !t.is_empty());
+            let numeric = fields.clone().all(|t| t.parse::<f64>().is_ok());
+            if numeric && fields.nth(2).is_some() {
+                return Sniff::Numbers;
             }
-            n += 1;
         }
-        if n < 3 {
-            return Text::Ambiguous;
-        }
-        numbers += 1;
     }
-    if numbers > 0 { Text::Numbers } else { Text::Ambiguous }
+    Sniff::Ambiguous
 }
 
 #[cfg(test)]

@@ -22,11 +22,17 @@ fn literal_block(data: &[u8]) -> Vec<u8> {
     out
 }
 
-/// Decompresses a block that must expand to exactly `expected` bytes. The caller has bounded
-/// `expected` (it allocates that much up front).
+/// Most output per input byte: a 3-byte back-reference copies at most 264 bytes.
+const MAX_RATIO: usize = 88;
+
+/// Decompresses a block that must expand to exactly `expected` bytes. The decoder allocates
+/// `expected` up front, so a size no LZF block of this length can reach is refused first.
 pub(crate) fn decompress(block: &[u8], expected: usize) -> Result<Vec<u8>, String> {
     if expected == 0 {
         return if block.is_empty() { Ok(Vec::new()) } else { Err("data for zero bytes".into()) };
+    }
+    if expected > block.len().saturating_mul(MAX_RATIO) {
+        return Err(format!("{} LZF bytes cannot expand to {expected}", block.len()));
     }
     let out = lzf::decompress(block, expected).map_err(|e| format!("LZF: {e}"))?;
     if out.len() != expected {
@@ -63,5 +69,10 @@ mod tests {
         assert!(decompress(&[0xff, 0xff, 0xff], 1000).is_err());
         assert!(decompress(&[], 10).is_err());
         assert!(decompress(&[1], 0).is_err());
+        // An allocation bomb is refused before the decoder allocates.
+        assert!(decompress(&[0xff, 0xff, 0xff], 1 << 40).unwrap_err().contains("cannot expand"));
+        // The densest possible block (all zeros) stays within the ratio.
+        let zeros = vec![0u8; 1 << 20];
+        assert_eq!(decompress(&compress(&zeros), zeros.len()).unwrap(), zeros);
     }
 }

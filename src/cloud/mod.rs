@@ -21,7 +21,11 @@ mod write_util;
 mod xyz;
 
 #[cfg(test)]
+mod api_tests;
+#[cfg(test)]
 mod fuzz_tests;
+#[cfg(test)]
+mod test_data;
 
 use std::path::Path;
 

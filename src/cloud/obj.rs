@@ -220,3 +220,165 @@ pub fn write<'a, W: Write>(w: W, shape: impl Into<ShapeRef<'a>>) -> io::Result<(
     }
     finish(w)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cloud::NonFinite;
+    use crate::cloud::test_data::{cloud, cube};
+
+    fn opts() -> ReadOptions {
+        ReadOptions::default()
+    }
+
+    fn mesh(text: &str) -> Mesh {
+        match read(text.as_bytes(), &opts()).unwrap() {
+            Shape::Mesh(m) => m,
+            Shape::Cloud(_) => panic!("expected a mesh"),
+        }
+    }
+
+    #[test]
+    fn every_index_form_negative_indices_and_polygons() {
+        let text = "# comment\nmtllib x.mtl\no thing\ng group\ns 1\nusemtl red\n\
+                    v 0 0 0\nv 1 0 0 1.0\nv 1 1 0 0.5 0.2 0.1\nv 0 1 0\n\
+                    vt 0 0\nvt 1 0\nvn 0 0 1\n\
+                    f 1 2 3\nf 1/1 3/2 4/1\nf 1//1 2//1 3//1\nf 1/1/1 2/2/1 3/2/1\nf -4 -3 -2 -1\n\
+                    l 1 2\np 3\n";
+        let m = mesh(text);
+        assert_eq!(m.vertices.len(), 4);
+        assert_eq!(m.vertices[2], Point3::new(1.0, 1.0, 0.0));
+        assert_eq!(m.faces, vec![[0, 1, 2], [0, 2, 3], [0, 1, 2], [0, 1, 2], [0, 1, 2], [0, 2, 3]]);
+        // Some corners have no normal: none are kept.
+        assert_eq!(m.normals, None);
+    }
+
+    #[test]
+    fn line_continuations_join_lines() {
+        let m = mesh("v 0 0 \\\n 0\nv 1 0 0\nv 0 1 0\nf 1 \\\n2 3\n");
+        assert_eq!(m.vertices.len(), 3);
+        assert_eq!(m.faces, vec![[0, 1, 2]]);
+    }
+
+    #[test]
+    fn normals_kept_only_when_consistent() {
+        let base = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nvn 0 0 1\nvn 1 0 0\n";
+        // Every vertex gets one normal value (two indices with equal values are fine).
+        let m = mesh(&format!("{base}f 1//1 2//2 3//1\n"));
+        assert_eq!(m.normals, Some(vec![Vector3::z(); 3]));
+        // A vertex with two different normals (a crease): none.
+        let m = mesh(&format!("{base}f 1//1 2//1 3//1\nf 1//3 3//1 2//1\n"));
+        assert_eq!(m.normals, None);
+        // A vertex no face uses, with vn not 1:1: none.
+        let m = mesh(&format!("{base}v 5 5 5\nv 6 6 6\nf 1//1 2//1 3//1\n"));
+        assert_eq!(m.normals, None);
+    }
+
+    #[test]
+    fn a_file_without_faces_is_a_cloud_with_paired_normals() {
+        let Shape::Cloud(c) = read(b"v 1 2 3\nv 4 5 6\nvn 0 0 1\nvn 0 1 0\n", &opts()).unwrap() else {
+            panic!()
+        };
+        assert_eq!(c.points.len(), 2);
+        assert_eq!(c.normals, Some(vec![Vector3::z(), Vector3::y()]));
+        let Shape::Cloud(c) = read(b"v 1 2 3\nv 4 5 6\nvn 0 0 1\n", &opts()).unwrap() else { panic!() };
+        assert_eq!(c.normals, None);
+    }
+
+    #[test]
+    fn round_trips_meshes_and_clouds() {
+        for normals in [false, true] {
+            let m = cube(normals);
+            let mut buf = Vec::new();
+            write(&mut buf, &m).unwrap();
+            assert_eq!(read(&buf, &opts()).unwrap(), Shape::Mesh(m.clone()), "normals {normals}");
+            let c = cloud(40, normals);
+            let mut buf = Vec::new();
+            write(&mut buf, &c).unwrap();
+            assert_eq!(read(&buf, &opts()).unwrap(), Shape::Cloud(c.clone()));
+            let mut buf = Vec::new();
+            write(&mut buf, &Shape::Cloud(c.clone())).unwrap();
+            assert_eq!(read(&buf, &opts()).unwrap(), Shape::Cloud(c));
+        }
+    }
+
+    #[test]
+    fn non_finite_policy() {
+        let text = b"v 0 0 0\nv nan 0 0\nv 1 1 1\n";
+        assert!(matches!(read(text, &opts()), Err(CloudError::NonFinite { index: 1, line: Some(2), .. })));
+        let drop = ReadOptions { non_finite: NonFinite::Drop, ..opts() };
+        assert_eq!(read(text, &drop).unwrap().num_points(), 2);
+        let with_face = b"v 0 0 0\nv nan 0 0\nv 1 1 1\nf 1 2 3\n";
+        assert!(matches!(read(with_face, &drop), Err(CloudError::NonFinite { .. })));
+    }
+
+    #[test]
+    fn malformed_inputs_give_the_specific_error() {
+        let tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\n";
+        type Check = fn(&CloudError) -> bool;
+        let cases: Vec<(&str, String, ReadOptions, Check)> = vec![
+            ("two coordinates", "v 1 2\n".into(), opts(), |e| matches!(e, CloudError::Parse { line: 1, .. })),
+            (
+                "bad number",
+                format!("{tri}v 1 2 3,5\n"),
+                opts(),
+                |e| matches!(e, CloudError::Parse { line: 4, message, .. } if message.contains("3,5")),
+            ),
+            ("bad normal", format!("{tri}vn 0 0\n"), opts(), |e| {
+                matches!(e, CloudError::Parse { line: 4, .. })
+            }),
+            ("index zero", format!("{tri}f 0 1 2\n"), opts(), |e| {
+                matches!(e, CloudError::BadFaceIndex { index: 0, line: Some(4), .. })
+            }),
+            ("index past the end", format!("{tri}f 1 2 4\n"), opts(), |e| {
+                matches!(
+                    e,
+                    CloudError::BadFaceIndex { face: 0, index: 4, num_vertices: 3, line: Some(4), .. }
+                )
+            }),
+            ("negative index too far back", format!("{tri}f -1 -2 -4\n"), opts(), |e| {
+                matches!(e, CloudError::BadFaceIndex { index: -4, line: Some(4), .. })
+            }),
+            ("forward reference", format!("f 1 2 3\n{tri}"), opts(), |e| {
+                matches!(e, CloudError::BadFaceIndex { line: Some(1), .. })
+            }),
+            ("index not an integer", format!("{tri}f 1 2 3.0\n"), opts(), |e| {
+                matches!(e, CloudError::Parse { line: 4, .. })
+            }),
+            (
+                "normal index out of range",
+                format!("{tri}vn 0 0 1\nf 1//1 2//2 3//1\n"),
+                opts(),
+                |e| matches!(e, CloudError::Parse { line: 5, message, .. } if message.contains("normal")),
+            ),
+            ("too many slashes", format!("{tri}f 1/1/1/1 2 3\n"), opts(), |e| {
+                matches!(e, CloudError::Parse { line: 4, .. })
+            }),
+            ("two-corner face", format!("{tri}f 1 2\n"), opts(), |e| {
+                matches!(e, CloudError::Parse { line: 4, .. })
+            }),
+            ("continuation at the end", format!("{tri}f 1 2 \\"), opts(), |e| {
+                matches!(e, CloudError::Parse { line: 4, .. })
+            }),
+            ("too many vertices", tri.into(), ReadOptions { max_points: 2, ..opts() }, |e| {
+                matches!(e, CloudError::TooLarge { what: "points", count: 3, limit: 2 })
+            }),
+            (
+                "too many faces",
+                format!("{tri}v 1 1 0\nf 1 2 3 4\n"),
+                ReadOptions { max_faces: 1, ..opts() },
+                |e| matches!(e, CloudError::TooLarge { what: "faces", count: 2, limit: 1 }),
+            ),
+        ];
+        for (name, input, o, check) in cases {
+            match read(input.as_bytes(), &o) {
+                Err(e) => assert!(check(&e), "{name}: unexpected error {e:?}"),
+                Ok(s) => panic!("{name}: read {} points", s.num_points()),
+            }
+        }
+        let non_utf8 = b"v 0 0 0\nv 1 \xff 0\n";
+        assert!(matches!(read(non_utf8, &opts()), Err(CloudError::Parse { line: 2, .. })));
+        // Non-UTF-8 in ignored lines (a Latin-1 object name) is fine.
+        assert!(read(b"o caf\xe9\nv 1 2 3\n", &opts()).is_ok());
+    }
+}

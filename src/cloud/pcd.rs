@@ -395,3 +395,240 @@ pub fn write<W: Write>(w: W, cloud: &PointCloud, encoding: PcdEncoding) -> io::R
     }
     finish(w)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cloud::NonFinite;
+    use crate::cloud::test_data::{V, bytes, cloud};
+
+    fn opts() -> ReadOptions {
+        ReadOptions::default()
+    }
+
+    /// A header with the given FIELDS/SIZE/TYPE/COUNT lines, size and DATA.
+    fn header(fields: &str, size: &str, ty: &str, count: &str, w: usize, h: usize, data: &str) -> String {
+        format!(
+            "# .PCD v.7 - Point Cloud Data file format\nVERSION .7\nFIELDS {fields}\nSIZE {size}\nTYPE {ty}\n\
+             COUNT {count}\nWIDTH {w}\nHEIGHT {h}\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {}\nDATA {data}\n",
+            w * h
+        )
+    }
+
+    #[test]
+    fn ascii_with_rgb_padding_intensity_and_normals() {
+        let mut t = header(
+            "x y z rgb _ normal_x normal_y normal_z curvature intensity",
+            "4 4 4 4 1 4 4 4 4 2",
+            "F F F F U F F F F U",
+            "1 1 1 1 4 1 1 1 1 1",
+            2,
+            1,
+            "ascii",
+        );
+        t += "1 2 3 4.2108e+06 0 0 0 0 0 0 1 0.01 300\n\n-1.5 0.25 1e-3 0 1 2 3 4 1 0 0 0 7\n";
+        let c = read(t.as_bytes(), &opts()).unwrap();
+        assert_eq!(c.points, vec![Point3::new(1.0, 2.0, 3.0), Point3::new(-1.5, 0.25, 1e-3)]);
+        assert_eq!(c.normals, Some(vec![Vector3::z(), Vector3::x()]));
+    }
+
+    #[test]
+    fn binary_with_doubles_padding_and_multi_count_fields() {
+        let mut b = header("_ x y z hist label", "1 8 8 8 4 4", "U F F F F I", "3 1 1 1 3 1", 2, 1, "binary")
+            .into_bytes();
+        for i in 0..2 {
+            b.extend_from_slice(&[9, 9, 9]);
+            b.extend(bytes(&[V::F64(0.5 + i as f64), V::F64(-2.0), V::F64(1e-4)], false));
+            b.extend(bytes(&[V::F32(1.0), V::F32(2.0), V::F32(3.0), V::I32(-1)], false));
+        }
+        let c = read(&b, &opts()).unwrap();
+        assert_eq!(c.points, vec![Point3::new(0.5, -2.0, 1e-4), Point3::new(1.5, -2.0, 1e-4)]);
+        assert_eq!(c.normals, None);
+    }
+
+    #[test]
+    fn binary_compressed_is_field_major() {
+        let n = 3;
+        let mut soa = Vec::new();
+        soa.extend(bytes(&[V::U8(1), V::U8(2), V::U8(3)], false)); // "flag" U1 for all points
+        for axis in 0..3 {
+            for i in 0..n {
+                soa.extend_from_slice(&((axis * 10 + i) as f32).to_le_bytes());
+            }
+        }
+        soa.extend(bytes(&[V::F32(0.5); 3], false)); // intensity
+        let block = lzf_block::compress(&soa);
+        let mut b =
+            header("flag x y z intensity", "1 4 4 4 4", "U F F F F", "1 1 1 1 1", n, 1, "binary_compressed")
+                .into_bytes();
+        b.extend_from_slice(&(block.len() as u32).to_le_bytes());
+        b.extend_from_slice(&(soa.len() as u32).to_le_bytes());
+        b.extend_from_slice(&block);
+        let c = read(&b, &opts()).unwrap();
+        assert_eq!(
+            c.points,
+            vec![Point3::new(0.0, 10.0, 20.0), Point3::new(1.0, 11.0, 21.0), Point3::new(2.0, 12.0, 22.0)]
+        );
+    }
+
+    #[test]
+    fn organized_cloud_nans_follow_the_policy() {
+        let mut t = header("x y z", "4 4 4", "F F F", "1 1 1", 2, 2, "ascii");
+        t += "1 1 1\nnan nan nan\n2 2 2\nNaN NaN NaN\n";
+        match read(t.as_bytes(), &opts()) {
+            Err(e @ CloudError::NonFinite { index: 1, line: Some(13), .. }) => {
+                assert!(e.to_string().contains("NonFinite::Drop"), "{e}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let drop = ReadOptions { non_finite: NonFinite::Drop, ..opts() };
+        let c = read(t.as_bytes(), &drop).unwrap();
+        assert_eq!(c.points, vec![Point3::new(1.0, 1.0, 1.0), Point3::new(2.0, 2.0, 2.0)]);
+        // The same in binary, with normals dropped alongside.
+        let mut c = cloud(6, true);
+        c.points[2].y = f32::NAN;
+        c.normals.as_mut().unwrap()[4].x = f32::NAN;
+        let mut buf = Vec::new();
+        write(&mut buf, &c, PcdEncoding::Binary).unwrap();
+        assert!(matches!(read(&buf, &opts()), Err(CloudError::NonFinite { index: 2, line: None, .. })));
+        let back = read(&buf, &drop).unwrap();
+        assert_eq!(back, c.select(&[0, 1, 3, 5]));
+    }
+
+    #[test]
+    fn round_trips_every_encoding_with_and_without_normals() {
+        for enc in [PcdEncoding::Ascii, PcdEncoding::Binary, PcdEncoding::BinaryCompressed] {
+            for normals in [false, true] {
+                for n in [1, 2, 500] {
+                    let c = cloud(n, normals);
+                    let mut buf = Vec::new();
+                    write(&mut buf, &c, enc).unwrap();
+                    assert_eq!(read(&buf, &opts()).unwrap(), c, "{enc:?} normals {normals} n {n}");
+                }
+            }
+        }
+        let mut buf = Vec::new();
+        write(&mut buf, &PointCloud::default(), PcdEncoding::BinaryCompressed).unwrap();
+        assert!(read(&buf, &opts()).unwrap().is_empty());
+    }
+
+    #[test]
+    fn malformed_inputs_give_the_specific_error() {
+        let xyz = |w: usize, h: usize, data: &str| header("x y z", "4 4 4", "F F F", "1 1 1", w, h, data);
+        let points = bytes(&[V::F32(1.0); 6], false);
+        let bin = |extra: &[u8]| {
+            let mut b = xyz(2, 1, "binary").into_bytes();
+            b.extend_from_slice(extra);
+            b
+        };
+        let compressed = |csize: u32, usize_: u32, block: &[u8]| {
+            let mut b = xyz(2, 1, "binary_compressed").into_bytes();
+            b.extend_from_slice(&csize.to_le_bytes());
+            b.extend_from_slice(&usize_.to_le_bytes());
+            b.extend_from_slice(block);
+            b
+        };
+        let block = lzf_block::compress(&points);
+        let bl = block.len() as u32;
+        type Check = fn(&CloudError) -> bool;
+        let cases: Vec<(&str, Vec<u8>, Check)> = vec![
+            ("no DATA", b"VERSION .7\nFIELDS x y z\n".to_vec(), |e| {
+                matches!(e, CloudError::Header { line: 3, .. })
+            }),
+            ("unknown keyword", b"VERSION .7\nFIELD x y z\n".to_vec(), |e| {
+                matches!(e, CloudError::Header { line: 2, .. })
+            }),
+            (
+                "SIZE entries missing",
+                header("x y z", "4 4", "F F F", "1 1 1", 1, 1, "ascii").into_bytes(),
+                |e| matches!(e, CloudError::Header { line: 3, .. }),
+            ),
+            ("bad TYPE", header("x y z", "4 4 4", "F F Q", "1 1 1", 1, 1, "ascii").into_bytes(), |e| {
+                matches!(e, CloudError::Header { line: 3, .. })
+            }),
+            (
+                "SIZE not a number",
+                header("x y z", "4 4 four", "F F F", "1 1 1", 1, 1, "ascii").into_bytes(),
+                |e| matches!(e, CloudError::Header { line: 4, .. }),
+            ),
+            ("x with COUNT 2", header("x y z", "4 4 4", "F F F", "2 1 1", 1, 1, "ascii").into_bytes(), |e| {
+                matches!(e, CloudError::Unsupported { .. })
+            }),
+            ("x as F2", header("x y z", "2 4 4", "F F F", "1 1 1", 1, 1, "ascii").into_bytes(), |e| {
+                matches!(e, CloudError::Unsupported { .. })
+            }),
+            ("no z", header("x y", "4 4", "F F", "1 1", 1, 1, "ascii").into_bytes(), |e| {
+                matches!(e, CloudError::Header { line: 3, .. })
+            }),
+            (
+                "POINTS != WIDTH x HEIGHT",
+                xyz(2, 1, "ascii").replace("POINTS 2", "POINTS 3").into_bytes(),
+                |e| matches!(e, CloudError::CountMismatch { expected: 2, got: 3, .. }),
+            ),
+            ("unknown DATA", xyz(1, 1, "binary_lz4").into_bytes(), |e| {
+                matches!(e, CloudError::Unsupported { .. })
+            }),
+            ("huge POINTS", xyz(1_000_000, 1_000_000, "binary").into_bytes(), |e| {
+                matches!(e, CloudError::TooLarge { what: "points", count: 1_000_000_000_000, .. })
+            }),
+            (
+                "WIDTH x HEIGHT overflows",
+                xyz(1, 1, "binary")
+                    .replace("WIDTH 1", "WIDTH 18446744073709551615")
+                    .replace("HEIGHT 1", "HEIGHT 3")
+                    .into_bytes(),
+                |e| matches!(e, CloudError::Header { .. }),
+            ),
+            (
+                "SIZE x COUNT overflows",
+                header("x y z p", "4 4 4 4611686018427387904", "F F F U", "1 1 1 8", 1, 1, "binary")
+                    .into_bytes(),
+                |e| matches!(e, CloudError::Header { .. }),
+            ),
+            (
+                "truncated binary",
+                bin(&points[..23]),
+                |e| matches!(e, CloudError::Truncated { expected_bytes, got_bytes, .. } if *expected_bytes == got_bytes + 1),
+            ),
+            ("compressed sizes missing", compressed(bl, 24, &[])[..xyz(2, 1, "").len() + 20].to_vec(), |e| {
+                matches!(e, CloudError::Truncated { .. })
+            }),
+            ("uncompressed size lies", compressed(bl, 25, &block), |e| {
+                matches!(e, CloudError::Corrupt { .. })
+            }),
+            ("compressed size lies", compressed(bl + 100, 24, &block), |e| {
+                matches!(e, CloudError::Truncated { .. })
+            }),
+            ("compressed size too small", compressed(bl - 1, 24, &block), |e| {
+                matches!(e, CloudError::Corrupt { .. })
+            }),
+            ("garbage LZF", compressed(3, 24, &[0xff, 0xff, 0xff]), |e| {
+                matches!(e, CloudError::Corrupt { .. })
+            }),
+            ("too few ascii lines", (xyz(2, 1, "ascii") + "1 2 3\n").into_bytes(), |e| {
+                matches!(e, CloudError::CountMismatch { expected: 2, got: 1, .. })
+            }),
+            ("bad ascii number", (xyz(2, 1, "ascii") + "1 2 3\n1 2 e\n").into_bytes(), |e| {
+                matches!(e, CloudError::Parse { line: 13, .. })
+            }),
+            ("too few ascii values", (xyz(2, 1, "ascii") + "1 2\n1 2 3\n").into_bytes(), |e| {
+                matches!(e, CloudError::Parse { line: 12, .. })
+            }),
+            ("too many ascii values", (xyz(2, 1, "ascii") + "1 2 3\n1 2 3 4\n").into_bytes(), |e| {
+                matches!(e, CloudError::Parse { line: 13, .. })
+            }),
+            ("extra ascii line", (xyz(2, 1, "ascii") + "1 2 3\n1 2 3\n4 5 6\n").into_bytes(), |e| {
+                matches!(e, CloudError::Parse { line: 14, .. })
+            }),
+            ("non-UTF-8 header", b"VERSION .7\nFIELDS x y \xff\n".to_vec(), |e| {
+                matches!(e, CloudError::Header { line: 2, .. })
+            }),
+        ];
+        for (name, input, check) in cases {
+            match read(&input, &opts()) {
+                Err(e) => assert!(check(&e), "{name}: unexpected error {e:?}"),
+                Ok(c) => panic!("{name}: read {} points", c.len()),
+            }
+        }
+    }
+}

@@ -142,6 +142,9 @@ fn parse_header(bytes: &[u8]) -> Result<Header, CloudError> {
                     Kind::Scalar(ty(first)?)
                 };
                 let name = tok.next().ok_or_else(|| CloudError::header(F, no, "property without a name"))?;
+                if element.prop(name).is_some() {
+                    return Err(CloudError::header(F, no, format!("a second property '{}'", clip(name))));
+                }
                 element.props.push(Property { name: name.to_string(), kind });
             }
             other => {
@@ -667,4 +670,370 @@ fn write_impl<W: Write>(
         }
     }
     finish(w)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cloud::NonFinite;
+    use crate::cloud::test_data::{V, bytes, cloud, cube, ply, triangles};
+
+    fn opts() -> ReadOptions {
+        ReadOptions::default()
+    }
+
+    fn read_cloud(b: &[u8]) -> PointCloud {
+        match read(b, &opts()).unwrap() {
+            Shape::Cloud(c) => c,
+            Shape::Mesh(m) => panic!("expected a cloud, got a mesh with {} faces", m.faces.len()),
+        }
+    }
+
+    fn read_mesh(b: &[u8]) -> Mesh {
+        match read(b, &opts()).unwrap() {
+            Shape::Mesh(m) => m,
+            Shape::Cloud(_) => panic!("expected a mesh"),
+        }
+    }
+
+    #[test]
+    fn ascii_cloud_with_colours_comments_and_crlf() {
+        let text = "ply\r\nformat ascii 1.0\r\ncomment made by hand\r\nobj_info scanner 3\r\n\
+                    element vertex 2\r\nproperty float x\r\nproperty float y\r\nproperty float z\r\n\
+                    property uchar red\r\nproperty uchar green\r\nproperty uchar blue\r\nproperty int label\r\n\
+                    end_header\r\n1 2 3 255 0 0 7\r\n-0.5 1e-3 4.25 0 255 0 -1\r\n";
+        let c = read_cloud(text.as_bytes());
+        assert_eq!(c.points, vec![Point3::new(1.0, 2.0, 3.0), Point3::new(-0.5, 1e-3, 4.25)]);
+        assert_eq!(c.normals, None);
+    }
+
+    #[test]
+    fn binary_le_double_coordinates_normals_and_skipped_properties_of_every_type() {
+        let header = "format binary_little_endian 1.0
+element vertex 2
+property char a
+property uchar b
+property short c
+property ushort d
+property int e
+property uint f
+property double x
+property float64 y
+property float32 z
+property int8 g
+property uint8 h
+property int16 i
+property uint16 j
+property int32 k
+property uint32 l
+property float nx
+property float ny
+property float nz
+element edge 1
+property list uchar int vertex_pair
+property uchar crease";
+        let mut body = Vec::new();
+        for i in 0..2 {
+            let f = i as f64;
+            body.extend(bytes(
+                &[
+                    V::I8(-1),
+                    V::U8(2),
+                    V::I16(-3),
+                    V::U16(4),
+                    V::I32(-5),
+                    V::U32(6),
+                    V::F64(0.25 + f),
+                    V::F64(-1.5),
+                    V::F32(3.0 * i as f32),
+                    V::I8(7),
+                    V::U8(8),
+                    V::I16(9),
+                    V::U16(10),
+                    V::I32(11),
+                    V::U32(12),
+                    V::F32(0.0),
+                    V::F32(0.0),
+                    V::F32(1.0),
+                ],
+                false,
+            ));
+        }
+        body.extend(bytes(&[V::U8(2), V::I32(0), V::I32(1), V::U8(9)], false));
+        let c = read_cloud(&ply(header, &body));
+        assert_eq!(c.points, vec![Point3::new(0.25, -1.5, 0.0), Point3::new(1.25, -1.5, 3.0)]);
+        assert_eq!(c.normals, Some(vec![Vector3::z(), Vector3::z()]));
+    }
+
+    #[test]
+    fn binary_be_mesh_with_quads_face_first_and_face_properties() {
+        // Faces before vertices, `vertex_index` with uint8/uint32 list types and a face flag.
+        let header = "format binary_big_endian 1.0
+element face 2
+property uchar flags
+property list uint8 uint32 vertex_index
+element vertex 5
+property float x
+property float y
+property float z
+property list uchar float texcoord";
+        let mut body = bytes(&[V::U8(1), V::U8(4), V::U32(0), V::U32(1), V::U32(2), V::U32(3)], true);
+        body.extend(bytes(&[V::U8(0), V::U8(3), V::U32(1), V::U32(4), V::U32(2)], true));
+        for i in 0..5 {
+            body.extend(bytes(&[V::F32(i as f32), V::F32(0.5), V::F32(-(i as f32)), V::U8(2)], true));
+            body.extend(bytes(&[V::F32(0.1), V::F32(0.2)], true));
+        }
+        let m = read_mesh(&ply(header, &body));
+        assert_eq!(m.vertices.len(), 5);
+        assert_eq!(m.vertices[4], Point3::new(4.0, 0.5, -4.0));
+        assert_eq!(m.faces, vec![[0, 1, 2], [0, 2, 3], [1, 4, 2]]);
+    }
+
+    #[test]
+    fn ascii_mesh_with_polygon_and_other_element() {
+        let text = "format ascii 1.0
+element vertex 4
+property float x
+property float y
+property float z
+element face 2
+property list uchar int vertex_indices
+property uchar intensity
+element material 1
+property list int float colour";
+        let body = b"0 0 0\n1 0 0\n1 1 0\n0 1 0\n\n4 0 1 2 3 9\n3 3 2 1 0\n3 0.5 0.5 0.5\n";
+        let m = read_mesh(&ply(text, body));
+        assert_eq!(m.faces, vec![[0, 1, 2], [0, 2, 3], [3, 2, 1]]);
+    }
+
+    #[test]
+    fn face_element_without_faces_is_a_cloud() {
+        let text = "format ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n\
+                    element face 0\nproperty list uchar int vertex_indices";
+        assert_eq!(read_cloud(&ply(text, b"1 2 3\n")).len(), 1);
+    }
+
+    #[test]
+    fn round_trips_every_encoding_cloud_and_mesh_with_and_without_normals() {
+        for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
+            for normals in [false, true] {
+                let c = cloud(50, normals);
+                let mut buf = Vec::new();
+                write_cloud(&mut buf, &c, enc).unwrap();
+                assert_eq!(read_cloud(&buf), c, "{enc:?} normals {normals}");
+                let m = cube(normals);
+                let mut buf = Vec::new();
+                write_mesh(&mut buf, &m, enc).unwrap();
+                let back = read_mesh(&buf);
+                assert_eq!(back, m, "{enc:?} normals {normals}");
+                assert_eq!(triangles(&back), triangles(&m));
+            }
+        }
+    }
+
+    #[test]
+    fn writers_refuse_inconsistent_data() {
+        let mut c = cloud(3, true);
+        c.normals.as_mut().unwrap().pop();
+        assert!(write_cloud(Vec::new(), &c, PlyEncoding::Ascii).is_err());
+        let mut m = cube(false);
+        m.faces[0][1] = 8;
+        assert!(write_mesh(Vec::new(), &m, PlyEncoding::BinaryLittleEndian).is_err());
+    }
+
+    #[test]
+    fn non_finite_points_follow_the_policy() {
+        let head = "format ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z";
+        let b = ply(head, b"1 2 3\nnan 0 0\n4 5 inf\n");
+        match read(&b, &opts()) {
+            Err(CloudError::NonFinite { index: 1, line: Some(9), .. }) => {}
+            other => panic!("{other:?}"),
+        }
+        let drop = ReadOptions { non_finite: NonFinite::Drop, ..opts() };
+        let Shape::Cloud(c) = read(&b, &drop).unwrap() else { panic!() };
+        assert_eq!(c.points, vec![Point3::new(1.0, 2.0, 3.0)]);
+        // A mesh cannot drop vertices.
+        let mesh = ply(
+            &format!("{head}\nelement face 1\nproperty list uchar int vertex_indices"),
+            b"1 2 3\nnan 0 0\n4 5 6\n3 0 1 2\n",
+        );
+        assert!(matches!(read(&mesh, &drop), Err(CloudError::NonFinite { index: 1, .. })));
+        // Binary: no line.
+        let mut body = bytes(&[V::F32(0.0), V::F32(f32::NAN), V::F32(0.0)], false);
+        body.extend(bytes(&[V::F32(1.0); 0], false));
+        let b = ply(
+            "format binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z",
+            &body,
+        );
+        assert!(matches!(read(&b, &opts()), Err(CloudError::NonFinite { index: 0, line: None, .. })));
+    }
+
+    #[test]
+    fn huge_counts_are_rejected_before_reading() {
+        let b = ply(
+            "format binary_little_endian 1.0\nelement vertex 1000000000000\nproperty float x\nproperty float y\nproperty float z",
+            &[0; 12],
+        );
+        assert!(matches!(
+            read(&b, &opts()),
+            Err(CloudError::TooLarge { what: "points", count: 1_000_000_000_000, limit: 20_000_000 })
+        ));
+        let small = ReadOptions { max_faces: 1, ..opts() };
+        let b = ply(
+            "format ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+             element face 2\nproperty list uchar int vertex_indices",
+            b"0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n3 0 1 2\n",
+        );
+        assert!(matches!(read(&b, &small), Err(CloudError::TooLarge { what: "faces", count: 2, .. })));
+        // A quad is two triangles.
+        let b = ply(
+            "format ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n\
+             element face 1\nproperty list uchar int vertex_indices",
+            b"0 0 0\n1 0 0\n0 1 0\n1 1 0\n4 0 1 3 2\n",
+        );
+        assert!(matches!(read(&b, &small), Err(CloudError::TooLarge { what: "faces", count: 2, .. })));
+        // A lying count of a skipped element with a list runs out of data instead of looping.
+        let b = ply(
+            "format binary_little_endian 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\n\
+             element junk 18446744073709551615\nproperty list uchar int stuff",
+            &[0; 10],
+        );
+        assert!(matches!(read(&b, &opts()), Err(CloudError::Truncated { .. })));
+    }
+
+    const XYZ: &str = "element vertex 2\nproperty float x\nproperty float y\nproperty float z";
+    const FACE: &str = "element face 1\nproperty list uchar int vertex_indices";
+
+    /// Every malformed case with the error it must give.
+    #[test]
+    fn malformed_inputs_give_the_specific_error() {
+        let bin = |h: &str, body: &[u8]| ply(&format!("format binary_little_endian 1.0\n{h}"), body);
+        let asc = |h: &str, body: &str| ply(&format!("format ascii 1.0\n{h}"), body.as_bytes());
+        let two_points = bytes(&[V::F32(0.0); 6], false);
+        let mut with_face = two_points.clone();
+        with_face.extend(bytes(&[V::U8(3), V::I32(0), V::I32(1)], false));
+        let mut negative = two_points.clone();
+        negative.extend(bytes(&[V::U8(3), V::I32(0), V::I32(1), V::I32(-1)], false));
+        let mut two_corner = two_points.clone();
+        two_corner.extend(bytes(&[V::U8(2), V::I32(0), V::I32(1)], false));
+        type Check = fn(&CloudError) -> bool;
+        let cases: Vec<(&str, Vec<u8>, Check)> = vec![
+            ("no magic", b"plx\nformat ascii 1.0\n".to_vec(), |e| {
+                matches!(e, CloudError::Header { line: 1, .. })
+            }),
+            ("no end_header", b"ply\nformat ascii 1.0\nelement vertex 0\n".to_vec(), |e| {
+                matches!(e, CloudError::Header { line: 4, .. })
+            }),
+            ("no format", ply(XYZ, b""), |e| matches!(e, CloudError::Header { .. })),
+            ("bad encoding", ply("format binary_middle_endian 1.0", b""), |e| {
+                matches!(e, CloudError::Header { line: 2, .. })
+            }),
+            (
+                "unknown property type",
+                asc("element vertex 1\nproperty float16 x", ""),
+                |e| matches!(e, CloudError::Header { line: 4, message, .. } if message.contains("float16")),
+            ),
+            ("unknown keyword", asc("elemnt vertex 1", ""), |e| {
+                matches!(e, CloudError::Header { line: 3, .. })
+            }),
+            ("bad element count", asc("element vertex -1", ""), |e| {
+                matches!(e, CloudError::Header { line: 3, .. })
+            }),
+            ("property before element", asc("property float x", ""), |e| {
+                matches!(e, CloudError::Header { line: 3, .. })
+            }),
+            ("float list count", asc("element face 1\nproperty list float int vertex_indices", ""), |e| {
+                matches!(e, CloudError::Header { line: 4, .. })
+            }),
+            ("no vertex element", asc("element face 0\nproperty list uchar int vertex_indices", ""), |e| {
+                matches!(e, CloudError::Header { .. })
+            }),
+            ("no z", asc("element vertex 1\nproperty float x\nproperty float y", "1 2\n"), |e| {
+                matches!(e, CloudError::Header { line: 3, .. })
+            }),
+            (
+                "x is a list",
+                asc("element vertex 1\nproperty list uchar float x\nproperty float y\nproperty float z", ""),
+                |e| matches!(e, CloudError::Header { line: 3, .. }),
+            ),
+            ("duplicate property", asc(&format!("{XYZ}\nproperty float x"), ""), |e| {
+                matches!(e, CloudError::Header { line: 7, .. })
+            }),
+            ("duplicate element", asc(&format!("{XYZ}\n{XYZ}"), ""), |e| {
+                matches!(e, CloudError::Header { line: 7, .. })
+            }),
+            (
+                "face without index list",
+                asc(&format!("{XYZ}\nelement face 1\nproperty int n"), "0 0 0\n0 0 0\n1\n"),
+                |e| matches!(e, CloudError::Header { .. }),
+            ),
+            ("non-UTF-8 header", b"ply\nformat ascii 1.0\ncomment \xff\xfe\nend_header\n".to_vec(), |e| {
+                matches!(e, CloudError::Header { line: 3, .. })
+            }),
+            (
+                "truncated vertices",
+                bin(XYZ, &two_points[..20]),
+                |e| matches!(e, CloudError::Truncated { expected_bytes, got_bytes, .. } if expected_bytes - got_bytes == 4),
+            ),
+            ("truncated face list", bin(&format!("{XYZ}\n{FACE}"), &with_face), |e| {
+                matches!(e, CloudError::Truncated { .. })
+            }),
+            ("negative index", bin(&format!("{XYZ}\n{FACE}"), &negative), |e| {
+                matches!(e, CloudError::BadFaceIndex { index: -1, line: None, .. })
+            }),
+            ("two-corner face (binary)", bin(&format!("{XYZ}\n{FACE}"), &two_corner), |e| {
+                matches!(e, CloudError::Corrupt { .. })
+            }),
+            ("too few vertex lines", asc(XYZ, "1 2 3\n"), |e| {
+                matches!(e, CloudError::CountMismatch { expected: 2, got: 1, .. })
+            }),
+            (
+                "number does not parse",
+                asc(XYZ, "1 2 3\n1 2 x3\n"),
+                |e| matches!(e, CloudError::Parse { line: 9, message, .. } if message.contains("x3")),
+            ),
+            ("too few values", asc(XYZ, "1 2 3\n1 2\n"), |e| matches!(e, CloudError::Parse { line: 9, .. })),
+            ("too many values", asc(XYZ, "1 2 3 4\n1 2 3\n"), |e| {
+                matches!(e, CloudError::Parse { line: 8, .. })
+            }),
+            ("data after the last element", asc(XYZ, "1 2 3\n1 2 3\n4 5 6\n"), |e| {
+                matches!(e, CloudError::Parse { line: 10, .. })
+            }),
+            ("face index out of range", asc(&format!("{XYZ}\n{FACE}"), "0 0 0\n1 1 1\n3 0 1 2\n"), |e| {
+                matches!(
+                    e,
+                    CloudError::BadFaceIndex { face: 0, index: 2, num_vertices: 2, line: Some(12), .. }
+                )
+            }),
+            ("face index not an integer", asc(&format!("{XYZ}\n{FACE}"), "0 0 0\n1 1 1\n3 0 1 a\n"), |e| {
+                matches!(e, CloudError::Parse { line: 12, .. })
+            }),
+            ("face list too short", asc(&format!("{XYZ}\n{FACE}"), "0 0 0\n1 1 1\n3 0 1\n"), |e| {
+                matches!(e, CloudError::Parse { line: 12, .. })
+            }),
+            ("two-corner face (ascii)", asc(&format!("{XYZ}\n{FACE}"), "0 0 0\n1 1 1\n2 0 1\n"), |e| {
+                matches!(e, CloudError::Parse { line: 12, .. })
+            }),
+            (
+                "non-UTF-8 body",
+                asc(XYZ, "1 2 3\n1 \u{0} 3\n").iter().map(|&b| if b == 0 { 0xff } else { b }).collect(),
+                |e| matches!(e, CloudError::Parse { line: 9, .. }),
+            ),
+        ];
+        for (name, input, check) in cases {
+            match read(&input, &opts()) {
+                Err(e) => assert!(check(&e), "{name}: unexpected error {e:?}"),
+                Ok(s) => panic!("{name}: read {} points", s.num_points()),
+            }
+        }
+    }
+
+    #[test]
+    fn empty_vertex_element_is_empty_via_read_bytes() {
+        let b = ply(&format!("format ascii 1.0\n{}", XYZ.replace("vertex 2", "vertex 0")), b"");
+        assert!(matches!(
+            crate::cloud::read_bytes(&b, None, &opts()),
+            Err(CloudError::Empty { format: Some(Format::Ply) })
+        ));
+    }
 }

@@ -246,3 +246,172 @@ pub fn write<W: Write>(w: W, mesh: &Mesh, encoding: StlEncoding) -> io::Result<(
     }
     finish(w)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cloud::test_data::{cube, triangles};
+
+    fn opts() -> ReadOptions {
+        ReadOptions::default()
+    }
+
+    fn binary(header: &[u8], tris: &[[[f32; 3]; 3]]) -> Vec<u8> {
+        let mut b = vec![0u8; HEADER];
+        b[..header.len()].copy_from_slice(header);
+        b.extend_from_slice(&(tris.len() as u32).to_le_bytes());
+        for t in tris {
+            b.extend_from_slice(&[0u8; 12]);
+            for v in t.iter().flatten() {
+                b.extend_from_slice(&v.to_le_bytes());
+            }
+            b.extend_from_slice(&[0, 0]);
+        }
+        b
+    }
+
+    const TWO: [[[f32; 3]; 3]; 2] = [
+        [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        [[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, -0.0]],
+    ];
+
+    #[test]
+    fn binary_merges_identical_corners_even_with_a_solid_header() {
+        for header in [&b"plain header"[..], b"solid but binary"] {
+            let m = read(&binary(header, &TWO), &opts()).unwrap();
+            // -0.0 and 0.0 are the same corner.
+            assert_eq!(m.vertices.len(), 4);
+            assert_eq!(m.faces, vec![[0, 1, 2], [1, 3, 2]]);
+            assert_eq!(m.normals, None);
+        }
+    }
+
+    #[test]
+    fn ascii_with_names_crlf_quads_and_two_solids() {
+        let text = "solid part NAME\r\n  facet normal 0 0 1\r\n    outer loop\r\n      vertex 0 0 0\r\n\
+                    vertex 1 0 0\r\n vertex 1 1 0\r\n vertex 0 1 0\r\n    endloop\r\n  endfacet\r\nendsolid part\r\n\
+                    solid second\nfacet normal nan nan nan\nouter loop\nvertex 0 0 0\nvertex 0 1 0\nvertex 0 0 1\nendloop\n\
+                    endfacet\nendsolid\n";
+        // The solid's name is in Latin-1, not UTF-8: names are never decoded.
+        let bytes = text
+            .replace("NAME", "\u{1}")
+            .into_bytes()
+            .iter()
+            .map(|&b| if b == 1 { 0xe9 } else { b })
+            .collect::<Vec<u8>>();
+        let m = read(&bytes, &opts()).unwrap();
+        assert_eq!(m.faces, vec![[0, 1, 2], [0, 2, 3], [0, 3, 4]]);
+        assert_eq!(m.vertices[4], Point3::new(0.0, 0.0, 1.0));
+    }
+
+    #[test]
+    fn round_trips_binary_and_ascii() {
+        for enc in [StlEncoding::Binary, StlEncoding::Ascii] {
+            let m = cube(false);
+            let mut buf = Vec::new();
+            write(&mut buf, &m, enc).unwrap();
+            if enc == StlEncoding::Binary {
+                assert!(binary_size_matches(&buf) && !buf.starts_with(b"solid"));
+            }
+            let back = read(&buf, &opts()).unwrap();
+            assert_eq!(back.vertices.len(), 8);
+            assert_eq!(triangles(&back), triangles(&m), "{enc:?}");
+            // Winding survives: the recomputed normals match.
+            for f in 0..m.faces.len() {
+                assert_eq!(back.face_normal(f), m.face_normal(f));
+            }
+        }
+    }
+
+    #[test]
+    fn writer_refuses_bad_indices() {
+        let mut m = cube(false);
+        m.faces[3] = [0, 1, 99];
+        assert!(write(Vec::new(), &m, StlEncoding::Binary).is_err());
+    }
+
+    #[test]
+    fn malformed_inputs_give_the_specific_error() {
+        let good = binary(b"x", &TWO);
+        let mut nan = TWO;
+        nan[1][2][0] = f32::NAN;
+        let mut lying = good.clone();
+        lying[80..84].copy_from_slice(&u32::MAX.to_le_bytes());
+        let mut extra = good.clone();
+        extra.extend_from_slice(&[0; 60]);
+        let facet = "solid s\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\n";
+        type Check = fn(&CloudError) -> bool;
+        let cases: Vec<(&str, Vec<u8>, ReadOptions, Check)> = vec![
+            ("short header", good[..50].to_vec(), opts(), |e| {
+                matches!(e, CloudError::Truncated { expected_bytes: 84, got_bytes: 50, .. })
+            }),
+            ("truncated records", good[..good.len() - 7].to_vec(), opts(), |e| {
+                matches!(e, CloudError::Truncated { expected_bytes: 184, got_bytes: 177, .. })
+            }),
+            ("trailing records", extra, opts(), |e| {
+                matches!(e, CloudError::CountMismatch { expected: 2, got: 3, .. })
+            }),
+            ("count too large", lying, opts(), |e| matches!(e, CloudError::TooLarge { what: "faces", .. })),
+            ("faces over the limit", good.clone(), ReadOptions { max_faces: 1, ..opts() }, |e| {
+                matches!(e, CloudError::TooLarge { what: "faces", count: 2, limit: 1 })
+            }),
+            ("vertices over the limit", good.clone(), ReadOptions { max_points: 3, ..opts() }, |e| {
+                matches!(e, CloudError::TooLarge { what: "points", count: 4, limit: 3 })
+            }),
+            ("NaN corner", binary(b"x", &nan), opts(), |e| {
+                matches!(e, CloudError::NonFinite { index: 5, line: None, .. })
+            }),
+            ("ascii without endsolid", facet.as_bytes().to_vec(), opts(), |e| {
+                matches!(e, CloudError::Parse { line: 8, .. })
+            }),
+            ("ascii cut inside a facet", facet.as_bytes()[..facet.len() - 18].to_vec(), opts(), |e| {
+                matches!(e, CloudError::Parse { line: 6, .. })
+            }),
+            (
+                "ascii bad number",
+                facet.replace("vertex 1 0 0", "vertex 1 O 0").into_bytes(),
+                opts(),
+                |e| matches!(e, CloudError::Parse { line: 5, message, .. } if message.contains("'O'")),
+            ),
+            (
+                "ascii two coordinates",
+                facet.replace("vertex 1 0 0", "vertex 1 0").into_bytes(),
+                opts(),
+                |e| matches!(e, CloudError::Parse { line: 5, .. }),
+            ),
+            (
+                "ascii four coordinates",
+                facet.replace("vertex 1 0 0", "vertex 1 0 0 0").into_bytes(),
+                opts(),
+                |e| matches!(e, CloudError::Parse { line: 5, .. }),
+            ),
+            ("ascii two corners", facet.replace("vertex 0 1 0\n", "").into_bytes(), opts(), |e| {
+                matches!(e, CloudError::Parse { line: 6, .. })
+            }),
+            (
+                "ascii missing outer loop",
+                facet.replace("outer loop\n", "").into_bytes(),
+                opts(),
+                |e| matches!(e, CloudError::Parse { line: 3, message, .. } if message.contains("outer loop")),
+            ),
+            ("ascii NaN vertex", facet.replace("vertex 1 0 0", "vertex 1 nan 0").into_bytes(), opts(), |e| {
+                matches!(e, CloudError::NonFinite { index: 1, line: Some(5), .. })
+            }),
+            ("ascii garbage keyword", format!("{facet}bogus\nendsolid\n").into_bytes(), opts(), |e| {
+                matches!(e, CloudError::Parse { line: 9, .. })
+            }),
+            (
+                "ascii non-ASCII number",
+                facet.replace("vertex 1 0 0", "vertex 1 \u{e9} 0").into_bytes(),
+                opts(),
+                |e| matches!(e, CloudError::Parse { line: 5, .. }),
+            ),
+        ];
+        for (name, input, o, check) in cases {
+            match read(&input, &o) {
+                Err(e) => assert!(check(&e), "{name}: unexpected error {e:?}"),
+                Ok(m) => panic!("{name}: read {} faces", m.faces.len()),
+            }
+        }
+    }
+}

@@ -85,3 +85,83 @@ pub fn write<W: Write>(w: W, cloud: &PointCloud) -> io::Result<()> {
     }
     finish(w)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cloud::NonFinite;
+    use crate::cloud::test_data::cloud;
+
+    fn opts() -> ReadOptions {
+        ReadOptions::default()
+    }
+
+    #[test]
+    fn whitespace_commas_comments_and_column_counts() {
+        let c = read(b"# header\n1 2 3\n\n4,5,6 # trailing\r\n 7\t8  9\n", &opts()).unwrap();
+        assert_eq!(c.points.len(), 3);
+        assert_eq!(c.points[1], Point3::new(4.0, 5.0, 6.0));
+        assert_eq!(c.normals, None);
+        // Six columns with unit last triples: normals.
+        let c = read(b"1 2 3 0 0 1\n4 5 6 0.6 0.8 0\n", &opts()).unwrap();
+        assert_eq!(c.normals, Some(vec![Vector3::z(), Vector3::new(0.6, 0.8, 0.0)]));
+        // Six columns of colour: ignored.
+        let c = read(b"1 2 3 0 0 1\n4 5 6 255 128 0\n", &opts()).unwrap();
+        assert_eq!(c.normals, None);
+        assert_eq!(c.points.len(), 2);
+        // Four or seven columns keep xyz.
+        let c = read(b"1 2 3 0.5\n4 5 6 0.25\n", &opts()).unwrap();
+        assert_eq!(c.points, vec![Point3::new(1.0, 2.0, 3.0), Point3::new(4.0, 5.0, 6.0)]);
+        let c = read(b"1,2,3,0,0,1,9\n", &opts()).unwrap();
+        assert_eq!(c.normals, None);
+    }
+
+    #[test]
+    fn round_trips_with_and_without_normals() {
+        for normals in [false, true] {
+            let c = cloud(300, normals);
+            let mut buf = Vec::new();
+            write(&mut buf, &c).unwrap();
+            assert_eq!(read(&buf, &opts()).unwrap(), c, "normals {normals}");
+        }
+    }
+
+    #[test]
+    fn non_finite_policy() {
+        let text = b"1 2 3\n# nan\ninf 0 0\n";
+        assert!(matches!(read(text, &opts()), Err(CloudError::NonFinite { index: 1, line: Some(3), .. })));
+        let drop = ReadOptions { non_finite: NonFinite::Drop, ..opts() };
+        assert_eq!(read(text, &drop).unwrap().len(), 1);
+    }
+
+    #[test]
+    fn malformed_inputs_give_the_specific_error() {
+        type Check = fn(&CloudError) -> bool;
+        let cases: Vec<(&str, &[u8], ReadOptions, Check)> = vec![
+            ("two columns", b"# c\n1 2\n", opts(), |e| matches!(e, CloudError::Parse { line: 2, .. })),
+            (
+                "inconsistent columns",
+                b"1 2 3\n4 5 6\n7 8 9 10\n",
+                opts(),
+                |e| matches!(e, CloudError::Parse { line: 3, message, .. } if message.contains("line 1")),
+            ),
+            (
+                "bad number",
+                b"1 2 3\n4 five 6\n",
+                opts(),
+                |e| matches!(e, CloudError::Parse { line: 2, message, .. } if message.contains("five")),
+            ),
+            ("non-UTF-8", b"1 2 3\n4 \xff 6\n", opts(), |e| matches!(e, CloudError::Parse { line: 2, .. })),
+            ("too many points", b"1 2 3\n4 5 6\n", ReadOptions { max_points: 1, ..opts() }, |e| {
+                matches!(e, CloudError::TooLarge { what: "points", count: 2, limit: 1 })
+            }),
+        ];
+        for (name, input, o, check) in cases {
+            match read(input, &o) {
+                Err(e) => assert!(check(&e), "{name}: unexpected error {e:?}"),
+                Ok(c) => panic!("{name}: read {} points", c.len()),
+            }
+        }
+        assert!(read(b"# only comments\n", &opts()).unwrap().is_empty());
+    }
+}
