@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
+use focusreg::cloud::{Format, ReadOptions, read_bytes, read_cloud, read_mesh};
 use focusreg::dataset::BenchSet;
 
 fn bench_root() -> PathBuf {
@@ -64,6 +64,20 @@ fn every_bench_scene_and_model_loads_with_the_recorded_counts() {
                 slowest = (took, format!("{} ({} points)", scene.cloud_path().display(), cloud.len()));
             }
             assert_eq!(cloud.len() as u64, expected, "{}", scene.cloud_path().display());
+            if scenes == 0 {
+                // Parse time alone (file already in memory), best of a few runs.
+                let bytes = std::fs::read(scene.cloud_path()).unwrap();
+                let best = (0..5)
+                    .map(|_| {
+                        let t = Instant::now();
+                        let n = read_bytes(&bytes, Some(Format::Ply), &opts).unwrap().num_points();
+                        assert_eq!(n, cloud.len());
+                        t.elapsed()
+                    })
+                    .min()
+                    .unwrap_or_default();
+                eprintln!("parsing {} ({} points) from memory: {best:?}", scene.name, cloud.len());
+            }
             assert!(cloud.normals.is_none());
             assert!(cloud.points.iter().all(|p| p.z > 0.0), "{}: points behind the camera", scene.name);
             scenes += 1;
@@ -82,7 +96,8 @@ fn every_bench_scene_and_model_loads_with_the_recorded_counts() {
             let name = path.file_name().unwrap().to_string_lossy();
             if let Some(info) = set.models.values().find(|m| m.file == name) {
                 let faces = info.extra.get("num_faces").and_then(|n| n.as_u64());
-                let faces = faces.unwrap_or_else(|| panic!("{}: models.json has no num_faces", path.display()));
+                let faces =
+                    faces.unwrap_or_else(|| panic!("{}: models.json has no num_faces", path.display()));
                 assert_eq!(mesh.faces.len() as u64, faces, "{}", path.display());
                 if let Some(v) = info.extra.get("num_vertices").and_then(|n| n.as_u64()) {
                     assert_eq!(mesh.vertices.len() as u64, v, "{}: merged vertices", path.display());
@@ -91,6 +106,11 @@ fn every_bench_scene_and_model_loads_with_the_recorded_counts() {
             models += 1;
         }
     }
-    eprintln!("bench files: {scenes} scenes and {models} models from {} set(s); slowest scene read {:?}: {}", sets.len(), slowest.0, slowest.1);
+    eprintln!(
+        "bench files: {scenes} scenes and {models} models from {} set(s); slowest scene read {:?}: {}",
+        sets.len(),
+        slowest.0,
+        slowest.1
+    );
     assert!(scenes > 0 && models > 0);
 }

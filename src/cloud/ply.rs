@@ -156,22 +156,23 @@ fn parse_header(bytes: &[u8]) -> Result<Header, CloudError> {
     Ok(Header { encoding, elements, body: lines.offset(), body_line: lines.next_no() })
 }
 
-/// Where the coordinates sit among the vertex properties.
+/// Where the coordinates sit among the vertex properties (property index, type).
 struct VertexLayout {
-    xyz: [usize; 3],
-    normal: Option<[usize; 3]>,
+    xyz: [(usize, Scalar); 3],
+    normal: Option<[(usize, Scalar); 3]>,
 }
 
-fn scalar_props(element: &Element, names: [&str; 3]) -> Result<Option<[usize; 3]>, CloudError> {
+fn scalar_props(element: &Element, names: [&str; 3]) -> Result<Option<[(usize, Scalar); 3]>, CloudError> {
     let found = names.map(|n| element.prop(n));
     let [Some(a), Some(b), Some(c)] = found else { return Ok(None) };
-    for i in [a, b, c] {
-        if matches!(element.props[i].kind, Kind::List { .. }) {
+    let scalar = |i: usize| match element.props[i].kind {
+        Kind::Scalar(s) => Ok((i, s)),
+        Kind::List { .. } => {
             let msg = format!("vertex property '{}' is a list, expected a number", element.props[i].name);
-            return Err(CloudError::header(F, element.line, msg));
+            Err(CloudError::header(F, element.line, msg))
         }
-    }
-    Ok(Some([a, b, c]))
+    };
+    Ok(Some([scalar(a)?, scalar(b)?, scalar(c)?]))
 }
 
 /// What the body reader collects.
@@ -246,7 +247,9 @@ pub(crate) fn read(bytes: &[u8], opts: &ReadOptions) -> Result<Shape, CloudError
         }
         let li = f.prop("vertex_indices").or_else(|| f.prop("vertex_index"));
         match li.map(|i| f.props[i].kind) {
-            Some(Kind::List { item, .. }) if item.is_integer() => face_list = Some((fi, li.unwrap_or(0))),
+            Some(Kind::List { item, .. }) if item.is_integer() => {
+                face_list = Some((fi, li.unwrap_or(0), item))
+            }
             _ if f.count == 0 => {}
             _ => {
                 let msg = "the face element has no integer list 'vertex_indices'";
@@ -279,7 +282,7 @@ struct Ctx<'a> {
     vertex: usize,
     layout: &'a VertexLayout,
     /// (face element, its index list property)
-    face_list: Option<(usize, usize)>,
+    face_list: Option<(usize, usize, Scalar)>,
     num_vertices: usize,
     max_faces: usize,
 }
@@ -335,8 +338,8 @@ fn read_binary(bytes: &[u8], be: bool, ctx: &Ctx<'_>, out: &mut Collected) -> Re
     for (ei, element) in ctx.header.elements.iter().enumerate() {
         if ei == ctx.vertex {
             pos = read_binary_vertices(bytes, pos, be, element, ctx.layout, out)?;
-        } else if let Some((_, list)) = ctx.face_list.filter(|&(fi, _)| fi == ei) {
-            pos = read_binary_faces(bytes, pos, be, element, list, ctx, &mut out.faces)?;
+        } else if let Some((_, list, item)) = ctx.face_list.filter(|&(fi, ..)| fi == ei) {
+            pos = read_binary_faces(bytes, pos, be, element, (list, item), ctx, &mut out.faces)?;
         } else if let Some(stride) = element.fixed_stride() {
             let n = usize::try_from(element.count).unwrap_or(usize::MAX);
             let end = pos.checked_add(n.saturating_mul(stride)).filter(|&e| e <= bytes.len());
@@ -364,10 +367,6 @@ fn read_binary_vertices(
     out: &mut Collected,
 ) -> Result<usize, CloudError> {
     let n = element.count as usize; // bounded by max_points
-    let ty = |i: usize| match element.props[i].kind {
-        Kind::Scalar(s) => s,
-        Kind::List { .. } => unreachable!("checked by scalar_props"),
-    };
     let Some(stride) = element.fixed_stride() else {
         // Rare: a list among the vertex properties; walk item by item.
         let mut pos = pos;
@@ -376,10 +375,12 @@ fn read_binary_vertices(
             let (mut p, mut nr) = ([0f32; 3], [0f32; 3]);
             pos = walk_item(bytes, pos, &element.props, be, |pi, field| {
                 if let Field::Scalar(b) = field {
-                    if let Some(k) = layout.xyz.iter().position(|&x| x == pi) {
-                        p[k] = ty(pi).read_f32(b, be);
-                    } else if let Some(k) = layout.normal.and_then(|nn| nn.iter().position(|&x| x == pi)) {
-                        nr[k] = ty(pi).read_f32(b, be);
+                    if let Some(k) = layout.xyz.iter().position(|s| s.0 == pi) {
+                        p[k] = layout.xyz[k].1.read_f32(b, be);
+                    } else if let Some(nn) = layout.normal
+                        && let Some(k) = nn.iter().position(|s| s.0 == pi)
+                    {
+                        nr[k] = nn[k].1.read_f32(b, be);
                     }
                 }
                 Ok(())
@@ -400,8 +401,8 @@ fn read_binary_vertices(
             .map(|p| if let Kind::Scalar(s) = p.kind { s.size() } else { 0 })
             .sum::<usize>()
     };
-    let [ox, oy, oz] = layout.xyz.map(offset);
-    let [tx, ty_, tz] = layout.xyz.map(ty);
+    let [ox, oy, oz] = layout.xyz.map(|(i, _)| offset(i));
+    let [tx, ty_, tz] = layout.xyz.map(|(_, t)| t);
     out.points.reserve_exact(n);
     let records = bytes[pos..end].chunks_exact(stride);
     match layout.normal {
@@ -426,8 +427,8 @@ fn read_binary_vertices(
             }
         }
         Some(nn) => {
-            let [onx, ony, onz] = nn.map(offset);
-            let [tnx, tny, tnz] = nn.map(ty);
+            let [onx, ony, onz] = nn.map(|(i, _)| offset(i));
+            let [tnx, tny, tnz] = nn.map(|(_, t)| t);
             let normals = out.normals.get_or_insert_with(Vec::new);
             normals.reserve_exact(n);
             for (i, r) in records.enumerate() {
@@ -465,11 +466,10 @@ fn read_binary_faces(
     mut pos: usize,
     be: bool,
     element: &Element,
-    list: usize,
+    (list, item): (usize, Scalar),
     ctx: &Ctx<'_>,
     faces: &mut Vec<[u32; 3]>,
 ) -> Result<usize, CloudError> {
-    let Kind::List { item, .. } = element.props[list].kind else { unreachable!("checked in read") };
     // A lying count must not reserve gigabytes: each face takes at least 4 bytes.
     faces.reserve((element.count as usize).min((bytes.len() - pos) / 4));
     let mut sink = FaceSink { faces, num_vertices: ctx.num_vertices, max_faces: ctx.max_faces };
@@ -497,7 +497,7 @@ fn read_ascii(bytes: &[u8], ctx: &Ctx<'_>, out: &mut Collected) -> Result<(), Cl
             continue;
         }
         let is_vertex = ei == ctx.vertex;
-        let face_list = ctx.face_list.filter(|&(fi, _)| fi == ei).map(|(_, l)| l);
+        let face_list = ctx.face_list.filter(|&(fi, ..)| fi == ei).map(|(_, l, _)| l);
         if is_vertex {
             out.points.reserve((element.count as usize).min(remaining / 6));
         } else if face_list.is_some() {
@@ -529,10 +529,10 @@ fn read_ascii(bytes: &[u8], ctx: &Ctx<'_>, out: &mut Collected) -> Result<(), Cl
                         let t = next(&prop.name)?;
                         let v = ascii_value(t, no)?;
                         if is_vertex {
-                            if let Some(k) = ctx.layout.xyz.iter().position(|&x| x == pi) {
+                            if let Some(k) = ctx.layout.xyz.iter().position(|s| s.0 == pi) {
                                 p[k] = v;
                             } else if let Some(k) =
-                                ctx.layout.normal.and_then(|n| n.iter().position(|&x| x == pi))
+                                ctx.layout.normal.and_then(|n| n.iter().position(|s| s.0 == pi))
                             {
                                 nr[k] = v;
                             }
