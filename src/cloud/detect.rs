@@ -4,8 +4,7 @@
 use std::fmt;
 use std::path::Path;
 
-use super::CloudError;
-use super::stl;
+use super::{CloudError, stl, text};
 
 /// The supported file formats.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -81,6 +80,7 @@ pub fn detect_format(bytes: &[u8], hint: Option<Format>) -> Result<Format, Cloud
         return Ok(Format::Ply);
     }
     let sample = &bytes[..bytes.len().min(SNIFF_BYTES)];
+    let sample = sample.strip_prefix(text::BOM).unwrap_or(sample);
     if looks_like_pcd(sample) {
         return Ok(Format::Pcd);
     }
@@ -199,6 +199,10 @@ mod tests {
             (b"vn 0 0 1\n".to_vec(), Format::Obj),
             (b"# xyz\n1 2 3\n4.5 5 6\n".to_vec(), Format::Xyz),
             (b"1,2,3,0,0,1\r\n".to_vec(), Format::Xyz),
+            (b"\xef\xbb\xbf1 2 3\n".to_vec(), Format::Xyz),
+            (b"\xef\xbb\xbfv 1 2 3\n".to_vec(), Format::Obj),
+            // A later bad line is the XYZ reader's to report.
+            (b"1 2 3\n4 five 6\n".to_vec(), Format::Xyz),
         ];
         for (bytes, want) in cases {
             for hint in [None, Some(Format::Ply), Some(Format::Xyz), Some(Format::Obj), Some(Format::Stl)] {

@@ -5,6 +5,9 @@ use std::str::FromStr;
 
 use super::{CloudError, Format};
 
+/// The UTF-8 byte order mark.
+pub(crate) const BOM: &[u8] = b"\xef\xbb\xbf";
+
 /// Lines of a byte buffer (LF or CRLF endings), numbered from a given line, with the byte
 /// offset just past the line (where a binary body would start).
 pub(crate) struct Lines<'a> {
@@ -14,8 +17,10 @@ pub(crate) struct Lines<'a> {
 }
 
 impl<'a> Lines<'a> {
-    /// Lines of `bytes[start..]`, the first numbered `first_no`.
+    /// Lines of `bytes[start..]`, the first numbered `first_no`. A UTF-8 byte order mark at
+    /// the start of the file (Windows editors write one) is skipped.
     pub(crate) fn new(bytes: &'a [u8], start: usize, first_no: usize) -> Self {
+        let start = if start == 0 && bytes.starts_with(BOM) { BOM.len() } else { start };
         Self { bytes, pos: start.min(bytes.len()), next_no: first_no }
     }
 
@@ -88,6 +93,8 @@ mod tests {
         assert_eq!(l.next(), Some((2, &b"b"[..])));
         assert_eq!(l.offset(), 5);
         assert_eq!(l.next_no(), 3);
+        let v: Vec<_> = Lines::new(b"\xef\xbb\xbf1 2 3\n", 0, 1).collect();
+        assert_eq!(v, vec![(1, &b"1 2 3"[..])]);
     }
 
     #[test]

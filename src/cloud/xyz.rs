@@ -114,6 +114,8 @@ mod tests {
         assert_eq!(c.points, vec![Point3::new(1.0, 2.0, 3.0), Point3::new(4.0, 5.0, 6.0)]);
         let c = read(b"1,2,3,0,0,1,9\n", &opts()).unwrap();
         assert_eq!(c.normals, None);
+        // A byte order mark from a Windows editor is skipped.
+        assert_eq!(read(b"\xef\xbb\xbf1 2 3\n", &opts()).unwrap().len(), 1);
     }
 
     #[test]
