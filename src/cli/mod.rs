@@ -1,8 +1,11 @@
 //! Subcommands of the `focusreg` binary. Each file holds one subcommand's arguments and its
 //! `run`; they are thin: the work happens in the library.
 
+mod bench;
 mod bench_kernels;
+mod common;
 mod eval;
+mod register;
 
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
@@ -16,6 +19,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Register a CAD model in one scene and print every instance's pose as JSON.
+    Register(register::Args),
+    /// Register every scene of a bench set, write predictions, report times and scores.
+    Bench(bench::Args),
     /// Time the geometry kernels (k-d tree, voxel grid, normals, DBSCAN, ...) on 100k / 1M points.
     BenchKernels(bench_kernels::Args),
     /// Score prediction files against a bench set's ground truth (MR / MP / MF), as evaluate.py.
@@ -29,6 +36,8 @@ pub fn main() -> std::process::ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Register(a) => register::run(a),
+        Command::Bench(a) => bench::run(a),
         Command::BenchKernels(a) => bench_kernels::run(a),
         Command::Eval(args) => eval::run(args),
     };

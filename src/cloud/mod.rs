@@ -37,7 +37,7 @@ pub use ply::PlyEncoding;
 pub use stl::StlEncoding;
 
 /// A set of points with optional per-point unit normals.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PointCloud {
     pub points: Vec<Point3<f32>>,
     /// Same length as `points` when present.

@@ -20,6 +20,7 @@
 //! ([`pyjson`]). Python 3.12 changed how `sum()` adds floats; [`Summation`] selects either.
 
 pub mod arith;
+pub mod centers;
 mod error;
 pub mod predictions;
 pub mod pyjson;

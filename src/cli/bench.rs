@@ -1,0 +1,185 @@
+//! `focusreg bench`: registers every scene of a bench set (each model prepared once), writes
+//! `<scene>.json` predictions, prints per-scene times and, where the set has ground truth, the
+//! evaluator's MR / MP / MF and the focusing stage's center recall / precision.
+//!
+//! Ground-truth poses are read only after all scenes are registered, and only for scoring.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::Args as ClapArgs;
+use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
+use focusreg::dataset::BenchSet;
+use focusreg::eval::centers::{CenterScore, score_centers, summarise};
+use focusreg::eval::{EvalOptions, PredictionFile, evaluate_set};
+use focusreg::geometry::transform::pose_from_row_major;
+use focusreg::model::{PrepareParams, PreparedModel};
+use nalgebra::Point3;
+
+#[derive(ClapArgs, Debug)]
+pub struct Args {
+    /// Bench set folder (models/ and scenes/).
+    #[arg(long)]
+    set: PathBuf,
+    /// Folder for the `<scene>.json` predictions (created).
+    #[arg(long)]
+    pred_out: PathBuf,
+    /// Only the first N scenes of each object.
+    #[arg(long)]
+    per_object: Option<usize>,
+    /// Only these scenes (comma separated names).
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
+    /// Also write the summary (times, scores) as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[command(flatten)]
+    opts: super::common::RegisterArgs,
+}
+
+struct SceneRun {
+    name: String,
+    object: String,
+    total_ms: f64,
+    load_ms: f64,
+    instances: usize,
+    centers: Vec<(Point3<f64>, f64)>,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let set = BenchSet::open(&args.set)?;
+    std::fs::create_dir_all(&args.pred_out)
+        .with_context(|| format!("creating {}", args.pred_out.display()))?;
+    let pipeline = args.opts.method.pipeline();
+    let options = args.opts.options();
+    let read = ReadOptions::default();
+    let mut models: BTreeMap<String, PreparedModel> = BTreeMap::new();
+    let mut per_object_count: BTreeMap<String, usize> = BTreeMap::new();
+    let mut runs = Vec::new();
+    for entry in &set.scenes {
+        if !args.only.is_empty() && !args.only.contains(&entry.name) {
+            continue;
+        }
+        let gt = entry.read_gt()?;
+        let (object, info) = set.model_for(&entry.name, &gt)?;
+        let seen = per_object_count.entry(object.to_string()).or_default();
+        if args.per_object.is_some_and(|n| *seen >= n) {
+            continue;
+        }
+        *seen += 1;
+        if !models.contains_key(object) {
+            let t = Instant::now();
+            let path = set.model_path(info);
+            let mesh = read_mesh(&path, &read).with_context(|| format!("reading {}", path.display()))?;
+            let m = PreparedModel::prepare(&mesh, &PrepareParams::default())
+                .with_context(|| format!("preparing {object}"))?;
+            eprintln!("prepared {object} in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
+            models.insert(object.to_string(), m);
+        }
+        let model = &models[object];
+        let t = Instant::now();
+        let scan =
+            read_cloud(&entry.cloud_path(), &read).with_context(|| format!("reading {}", entry.name))?;
+        let load_ms = t.elapsed().as_secs_f64() * 1e3;
+        let result = pipeline
+            .register(&scan, model, &options)
+            .with_context(|| format!("registering {}", entry.name))?;
+        result.to_prediction_file().write(&PredictionFile::path_for(&args.pred_out, &entry.name))?;
+        eprintln!(
+            "{:28} {:>3} instances {:>8.0} ms (pre {:.0}, focus {:.0}, match {:.0}, refine {:.0})",
+            entry.name,
+            result.instances.len(),
+            result.timing.total,
+            result.timing.preprocess,
+            result.timing.focus,
+            result.timing.matching,
+            result.timing.refine
+        );
+        runs.push(SceneRun {
+            name: entry.name.clone(),
+            object: object.to_string(),
+            total_ms: result.timing.total,
+            load_ms,
+            instances: result.instances.len(),
+            centers: result.centers.iter().map(|c| (c.position, c.score)).collect(),
+        });
+    }
+    anyhow::ensure!(!runs.is_empty(), "no scene selected");
+    let mut times: Vec<f64> = runs.iter().map(|r| r.total_ms).collect();
+    times.sort_by(f64::total_cmp);
+    let q = |f: f64| times[((times.len() - 1) as f64 * f).round() as usize];
+    let load: f64 = runs.iter().map(|r| r.load_ms).sum::<f64>() / runs.len() as f64;
+    println!(
+        "{} scenes, {} instances returned; time per scene: median {:.0} ms, p90 {:.0} ms, max {:.0} ms (file load {:.1} ms mean, not included)",
+        runs.len(),
+        runs.iter().map(|r| r.instances).sum::<usize>(),
+        q(0.5),
+        q(0.9),
+        q(1.0),
+        load
+    );
+    let mut summary = serde_json::json!({
+        "scenes": runs.len(),
+        "time_ms": {"median": q(0.5), "p90": q(0.9), "max": q(1.0)},
+        "per_scene_ms": runs.iter().map(|r| (r.name.clone(), r.total_ms)).collect::<BTreeMap<_, _>>(),
+    });
+    // Scoring, if the set has ground truth.
+    let has_truth = set.scenes.iter().any(|e| e.read_gt().map(|g| !g.instances.is_empty()).unwrap_or(false));
+    if has_truth {
+        let scored = BenchSet {
+            scenes: set.scenes.iter().filter(|e| runs.iter().any(|r| r.name == e.name)).cloned().collect(),
+            ..set.clone()
+        };
+        let report = evaluate_set(&scored, &args.pred_out, &EvalOptions::default())?;
+        println!("{report}");
+        summary["eval"] = report.to_json();
+        let centers = center_scores(&scored, &runs, &models)?;
+        println!("{:28} {:>6} {:>7} {:>7} {:>9}", "focusing (centers)", "scenes", "MR", "MP", "RMSE mm");
+        let mut by_object: BTreeMap<&str, Vec<CenterScore>> = BTreeMap::new();
+        for (r, s) in runs.iter().zip(&centers) {
+            by_object.entry(r.object.as_str()).or_default().push(*s);
+        }
+        for (obj, s) in by_object
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .chain([("ALL".to_string(), centers.clone())])
+        {
+            let (mr, mp, rmse) = summarise(&s);
+            println!("{:28} {:>6} {:>7.2} {:>7.2} {:>9.2}", obj, s.len(), 100.0 * mr, 100.0 * mp, 1e3 * rmse);
+        }
+        let (mr, mp, rmse) = summarise(&centers);
+        summary["centers"] = serde_json::json!({"MR": mr, "MP": mp, "RMSE_m": rmse});
+    }
+    if let Some(p) = &args.json {
+        std::fs::write(p, serde_json::to_string_pretty(&summary)? + "\n")?;
+    }
+    Ok(())
+}
+
+/// Center recall / precision of the focusing stage per scene (hit: within 0.1 x model radius).
+fn center_scores(
+    set: &BenchSet,
+    runs: &[SceneRun],
+    models: &BTreeMap<String, PreparedModel>,
+) -> anyhow::Result<Vec<CenterScore>> {
+    let opts = EvalOptions::default();
+    runs.iter()
+        .map(|r| {
+            let entry = set.scenes.iter().find(|e| e.name == r.name).context("scene vanished")?;
+            let gt = entry.read_gt()?;
+            let model = &models[&r.object];
+            let truth: Vec<(Point3<f64>, bool)> = gt
+                .instances
+                .iter()
+                .map(|i| {
+                    let pose =
+                        pose_from_row_major(&i.pose).with_context(|| format!("GT pose in {}", r.name))?;
+                    Ok((pose * model.center, i.visib_fract >= opts.min_visib))
+                })
+                .collect::<anyhow::Result<_>>()?;
+            Ok(score_centers(&r.centers, &truth, 0.1 * model.radius))
+        })
+        .collect()
+}

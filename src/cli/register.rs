@@ -1,0 +1,40 @@
+//! `focusreg register`: the poses of every instance of a CAD model in one scene file.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args as ClapArgs;
+use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
+use focusreg::model::{PrepareParams, PreparedModel};
+
+#[derive(ClapArgs, Debug)]
+pub struct Args {
+    /// CAD model (STL, OBJ or PLY mesh, metres).
+    #[arg(long)]
+    model: PathBuf,
+    /// Scene cloud (PLY, PCD, XYZ, ...; camera frame, metres).
+    #[arg(long)]
+    scene: PathBuf,
+    /// Write the JSON result here instead of standard output.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    opts: super::common::RegisterArgs,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let read = ReadOptions::default();
+    let mesh =
+        read_mesh(&args.model, &read).with_context(|| format!("reading model {}", args.model.display()))?;
+    let model = PreparedModel::prepare(&mesh, &PrepareParams::default()).context("preparing the model")?;
+    let scan =
+        read_cloud(&args.scene, &read).with_context(|| format!("reading scene {}", args.scene.display()))?;
+    let pipeline = args.opts.method.pipeline();
+    let result = pipeline.register(&scan, &model, &args.opts.options())?;
+    let json = serde_json::to_string_pretty(&result.to_prediction_file())?;
+    match args.out {
+        Some(p) => std::fs::write(&p, json + "\n").with_context(|| format!("writing {}", p.display()))?,
+        None => println!("{json}"),
+    }
+    Ok(())
+}

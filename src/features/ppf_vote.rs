@@ -1,0 +1,199 @@
+//! Drost-style pose voting with a model [`PpfTable`].
+//!
+//! Each scene reference point is paired with its scene neighbours within the model diameter;
+//! every model pair with the same quantised feature votes for (model point, alpha) in an
+//! accumulator private to that reference. The accumulator's peak is the pose hypothesis that
+//! reference point supports. Reference points are independent, so they run in parallel.
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use rayon::prelude::*;
+
+use super::ppf::{PpfTable, alpha_of, local_frame, pair_feature, vote_pose};
+use crate::geometry::{KdIndex, Pose};
+
+/// Scene side of a vote: oriented points and an index over them.
+pub struct VoteScene<'a> {
+    pub points: &'a [Point3<f32>],
+    pub normals: &'a [Vector3<f32>],
+    pub index: &'a KdIndex,
+}
+
+/// Model side: the table and its points (the table's `first` indexes them).
+pub struct VoteModel<'a> {
+    pub table: &'a PpfTable,
+    pub points: &'a [Point3<f32>],
+    pub normals: &'a [Vector3<f32>],
+    pub diameter: f32,
+}
+
+/// Voting settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VoteParams {
+    /// Bins of the rotation about the reference normal over a full turn (30 = 12 degrees).
+    pub alpha_bins: u32,
+    /// Peaks kept per reference point (distinct accumulator cells, best first).
+    pub peaks_per_ref: usize,
+    /// Most partners paired with one reference point; with more neighbours an evenly strided
+    /// subset is used. A peak needs a few dozen consistent pairs, not every neighbour, and this
+    /// bounds the cost per reference whatever the scene density.
+    pub max_partners: usize,
+}
+
+impl Default for VoteParams {
+    fn default() -> Self {
+        Self { alpha_bins: 30, peaks_per_ref: 1, max_partners: 256 }
+    }
+}
+
+/// A hypothesis supported by one reference point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefVote {
+    /// Index of the reference point in the scene points.
+    pub reference: usize,
+    pub pose: Pose,
+    pub votes: u32,
+}
+
+/// Votes for every reference point in `refs`; returns each one's peak(s) with at least one vote.
+pub fn vote(
+    scene: &VoteScene<'_>,
+    model: &VoteModel<'_>,
+    refs: &[usize],
+    params: &VoteParams,
+) -> Vec<RefVote> {
+    let na = params.alpha_bins as usize;
+    let cells = model.points.len() * na;
+    let two_pi = std::f32::consts::TAU;
+    let alpha_scale = na as f32 / two_pi;
+    refs.par_iter()
+        .map_init(
+            || vec![0u32; cells],
+            |acc, &r| {
+                let sr = &scene.points[r];
+                let nr = &scene.normals[r];
+                let frame = local_frame(sr, nr);
+                let mut touched_any = false;
+                let mut partners = scene.index.within(sr, model.diameter);
+                if partners.len() > params.max_partners {
+                    // Stride over index order so the subset is spread evenly and deterministic.
+                    partners.sort_unstable();
+                    let stride = partners.len().div_ceil(params.max_partners);
+                    partners = partners.into_iter().step_by(stride).collect();
+                }
+                for j in partners {
+                    if j == r {
+                        continue;
+                    }
+                    let f = pair_feature(sr, nr, &scene.points[j], &scene.normals[j]);
+                    let Some(key) = model.table.quant.key(&f) else { continue };
+                    let bucket = model.table.bucket(key);
+                    if bucket.is_empty() {
+                        continue;
+                    }
+                    touched_any = true;
+                    let a_s = alpha_of(&frame, &scene.points[j]);
+                    for e in bucket {
+                        let mut a = a_s - e.alpha;
+                        if a < 0.0 {
+                            a += two_pi;
+                        }
+                        let bin = ((a * alpha_scale) as usize).min(na - 1);
+                        acc[e.first as usize * na + bin] += 1;
+                    }
+                }
+                if !touched_any {
+                    return Vec::new();
+                }
+                let peaks = top_cells(acc, params.peaks_per_ref);
+                acc.iter_mut().for_each(|c| *c = 0);
+                peaks
+                    .into_iter()
+                    .map(|(cell, votes)| {
+                        let (m, bin) = (cell / na, cell % na);
+                        let alpha = (bin as f32 + 0.5) / alpha_scale;
+                        let mframe: Isometry3<f32> = local_frame(&model.points[m], &model.normals[m]);
+                        RefVote { reference: r, pose: vote_pose(&frame, &mframe, alpha), votes }
+                    })
+                    .collect::<Vec<_>>()
+            },
+        )
+        .flatten()
+        .collect()
+}
+
+/// The `k` largest non-zero cells (index, count), largest first.
+fn top_cells(acc: &[u32], k: usize) -> Vec<(usize, u32)> {
+    let mut best: Vec<(usize, u32)> = Vec::with_capacity(k + 1);
+    for (i, &c) in acc.iter().enumerate() {
+        if c == 0 || (best.len() == k && c <= best[k - 1].1) {
+            continue;
+        }
+        let pos = best.partition_point(|b| b.1 >= c);
+        best.insert(pos, (i, c));
+        best.truncate(k);
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Translation3;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::features::ppf::PpfQuantisation;
+    use crate::geometry::transform::{
+        random_rotation, rotate_vectors, rotation_error_deg, transform_points, translation_error,
+    };
+
+    /// An asymmetric oriented point set: samples of three boxes of different sizes.
+    fn object() -> (Vec<Point3<f32>>, Vec<Vector3<f32>>) {
+        let mut pts = Vec::new();
+        let mut ns = Vec::new();
+        let mut face = |o: Vector3<f32>, u: Vector3<f32>, v: Vector3<f32>, n: Vector3<f32>| {
+            for i in 0..8 {
+                for j in 0..8 {
+                    pts.push(Point3::from(o + u * (i as f32 / 7.0) + v * (j as f32 / 7.0)));
+                    ns.push(n);
+                }
+            }
+        };
+        let (x, y, z) = (Vector3::x(), Vector3::y(), Vector3::z());
+        face(Vector3::zeros(), x * 0.04, y * 0.02, -z);
+        face(z * 0.01, x * 0.04, y * 0.02, z);
+        face(Vector3::zeros(), x * 0.04, z * 0.01, -y);
+        face(Vector3::zeros(), y * 0.02, z * 0.01, -x);
+        face(Vector3::new(0.03, 0.02, 0.01), y * 0.015, z * 0.02, x);
+        (pts, ns)
+    }
+
+    #[test]
+    fn votes_recover_a_known_pose() {
+        let (mp, mn) = object();
+        let q = PpfQuantisation::new(0.004, 15, 0.06);
+        let table = PpfTable::build(&mp, &mn, q, usize::MAX);
+        let model = VoteModel { table: &table, points: &mp, normals: &mn, diameter: 0.06 };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let gt = Pose::from_parts(Translation3::new(0.05, -0.02, 0.5), random_rotation(&mut rng));
+        let sp = transform_points(&gt, &mp);
+        let sn = rotate_vectors(&gt, &mn);
+        let index = KdIndex::new(&sp);
+        let scene = VoteScene { points: &sp, normals: &sn, index: &index };
+        let refs: Vec<usize> = (0..sp.len()).step_by(5).collect();
+        let votes = vote(&scene, &model, &refs, &VoteParams::default());
+        assert_eq!(votes.len(), refs.len());
+        // Most reference points' peaks agree with the true pose within the alpha bin.
+        let good = votes
+            .iter()
+            .filter(|v| rotation_error_deg(&v.pose, &gt) < 12.0 && translation_error(&v.pose, &gt) < 0.008)
+            .count();
+        assert!(good * 10 >= votes.len() * 7, "{good} of {}", votes.len());
+    }
+
+    #[test]
+    fn top_cells_orders_and_limits() {
+        assert_eq!(top_cells(&[0, 5, 2, 9, 5], 2), vec![(3, 9), (1, 5)]);
+        assert_eq!(top_cells(&[0, 0], 3), vec![]);
+    }
+}

@@ -1,0 +1,29 @@
+//! Focusing: where in the scene are the instances? Produces instance centers with scores, and
+//! crops a proposal around each; matching then works on one proposal at a time.
+//!
+//! A [`Focuser`] is either the learning-free point-pair vote ([`geometric`]) or, later, the
+//! learned 3DFMNet focusing network; both produce the same [`Center`]s.
+
+pub mod geometric;
+pub mod modes;
+pub mod proposal;
+
+use nalgebra::Point3;
+
+use crate::model::PreparedModel;
+use crate::pipeline::scene::SceneData;
+
+/// A predicted instance center (scene frame, metres) and how strongly it is supported.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Center {
+    pub position: Point3<f64>,
+    pub score: f64,
+}
+
+/// A focusing stage.
+pub trait Focuser: Send + Sync {
+    /// Short name for logs and reports.
+    fn name(&self) -> &'static str;
+    /// Instance centers, best first.
+    fn focus(&self, scene: &SceneData, model: &PreparedModel) -> Vec<Center>;
+}

@@ -1,0 +1,77 @@
+//! Learning-free matching inside a proposal: point-pair pose voting restricted to the crop,
+//! then clustering of the per-reference poses (Drost's pose clustering), best clusters first.
+
+use super::{Hypothesis, Matcher};
+use crate::features::ppf_vote::{RefVote, VoteModel, VoteParams, VoteScene, vote};
+use crate::focus::proposal::Proposal;
+use crate::geometry::Pose;
+use crate::geometry::transform::{rotation_error_deg, translation_error};
+use crate::model::PreparedModel;
+use crate::pipeline::scene::SceneData;
+
+/// Point-pair matching of one proposal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PpfMatcher {
+    /// Every n-th proposal point is a reference point.
+    pub ref_stride: usize,
+    /// Pose clusters: rotation threshold (degrees) and translation threshold (diameters).
+    pub cluster_rotation_deg: f64,
+    pub cluster_translation: f64,
+    /// Hypotheses returned per proposal.
+    pub max_hypotheses: usize,
+}
+
+impl Default for PpfMatcher {
+    fn default() -> Self {
+        Self { ref_stride: 2, cluster_rotation_deg: 15.0, cluster_translation: 0.1, max_hypotheses: 3 }
+    }
+}
+
+impl Matcher for PpfMatcher {
+    fn name(&self) -> &'static str {
+        "geometric"
+    }
+
+    fn match_proposal(
+        &self,
+        scene: &SceneData,
+        proposal: &Proposal,
+        model: &PreparedModel,
+    ) -> Vec<Hypothesis> {
+        let crop = scene.coarse.subset(&proposal.coarse);
+        let refs: Vec<usize> = (0..crop.len()).step_by(self.ref_stride.max(1)).collect();
+        let votes = vote(
+            &VoteScene { points: &crop.points, normals: &crop.normals, index: &crop.index },
+            &VoteModel {
+                table: &model.ppf,
+                points: &model.ppf_points.points,
+                normals: model.ppf_points.normals.as_deref().unwrap_or_default(),
+                diameter: model.diameter as f32,
+            },
+            &refs,
+            &VoteParams { peaks_per_ref: 2, ..VoteParams::default() },
+        );
+        cluster_poses(votes, self.cluster_rotation_deg, self.cluster_translation * model.diameter)
+            .into_iter()
+            .take(self.max_hypotheses)
+            .collect()
+    }
+}
+
+/// Greedy pose clustering: votes taken by weight join the first cluster whose seed pose is
+/// within the thresholds; a cluster's score is its summed votes and its pose the seed's.
+pub fn cluster_poses(mut votes: Vec<RefVote>, rot_deg: f64, trans: f64) -> Vec<Hypothesis> {
+    votes.sort_by_key(|v| std::cmp::Reverse(v.votes));
+    let mut clusters: Vec<(Pose, f64)> = Vec::new();
+    for v in votes {
+        match clusters
+            .iter_mut()
+            .find(|(p, _)| translation_error(p, &v.pose) < trans && rotation_error_deg(p, &v.pose) < rot_deg)
+        {
+            Some(c) => c.1 += v.votes as f64,
+            None => clusters.push((v.pose, v.votes as f64)),
+        }
+    }
+    clusters.sort_by(|a, b| b.1.total_cmp(&a.1));
+    clusters.into_iter().map(|(pose, score)| Hypothesis { pose, score }).collect()
+}

@@ -1,0 +1,30 @@
+//! Matching: pair-wise registration of the model to one proposal, producing pose hypotheses.
+//!
+//! A [`Matcher`] is either the learning-free point-pair vote ([`geometric`]) or, later, the
+//! learned dual-masking network; the pose stage after it does not care which.
+
+pub mod geometric;
+
+use crate::focus::proposal::Proposal;
+use crate::geometry::Pose;
+use crate::model::PreparedModel;
+use crate::pipeline::scene::SceneData;
+
+/// A candidate pose (model -> scene) with the matcher's own score (higher is better).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hypothesis {
+    pub pose: Pose,
+    pub score: f64,
+}
+
+/// A matching stage.
+pub trait Matcher: Send + Sync {
+    fn name(&self) -> &'static str;
+    /// Hypotheses for the instance in `proposal`, best first.
+    fn match_proposal(
+        &self,
+        scene: &SceneData,
+        proposal: &Proposal,
+        model: &PreparedModel,
+    ) -> Vec<Hypothesis>;
+}

@@ -1,0 +1,122 @@
+//! A CAD model prepared for registration: everything the pipeline needs that depends only on
+//! the model, computed once at upload and stored (see [`store`]) so that a request never pays
+//! for it.
+
+pub mod store;
+
+use nalgebra::{Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::cloud::{Mesh, PointCloud};
+use crate::features::ppf::{PpfQuantisation, PpfTable};
+use crate::geometry::sampling::{ModelSize, sample_surface};
+use crate::geometry::voxel::voxel_downsample;
+
+/// Bumped whenever the content or meaning of [`PreparedModel`] changes, so that a model stored
+/// by an older build is recomputed instead of misread.
+pub const FEATURE_VERSION: u32 = 1;
+
+/// How a model is prepared; the defaults follow the model's own size.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PrepareParams {
+    /// Model voxel size in metres; `None` = diameter / 40 (the bench convention).
+    pub voxel: Option<f64>,
+    /// PPF sampling distance and distance step, in voxels (Drost: 0.05 diameter = 2 voxels).
+    pub ppf_step_voxels: f32,
+    /// Angle bins over [0, pi] of the pair features (15 = 12 degrees).
+    pub ppf_angle_bins: u32,
+    /// Most model pairs kept per feature bucket (see `PpfTable::build`).
+    pub ppf_bucket_cap: usize,
+    /// Seed of the surface sampling.
+    pub seed: u64,
+}
+
+impl Default for PrepareParams {
+    fn default() -> Self {
+        Self { voxel: None, ppf_step_voxels: 2.0, ppf_angle_bins: 15, ppf_bucket_cap: 100, seed: 0 }
+    }
+}
+
+/// Problems preparing a model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelError {
+    #[error("the mesh has no surface area (no faces or all degenerate)")]
+    NoSurface,
+    #[error(
+        "the model is {diameter_m:.3e} m across; expected between 1 mm and 10 m (is the file in metres?)"
+    )]
+    ImplausibleSize { diameter_m: f64 },
+    #[error("voxel size {0} must be positive and smaller than the model")]
+    BadVoxel(f64),
+}
+
+/// The precomputed features of one CAD model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PreparedModel {
+    pub feature_version: u32,
+    pub params: PrepareParams,
+    /// Largest distance between two mesh vertices.
+    pub diameter: f64,
+    /// Area-weighted surface centroid: the point an instance "center" refers to.
+    pub center: Point3<f64>,
+    /// Largest vertex distance from `center`.
+    pub radius: f64,
+    pub extents: Vector3<f64>,
+    pub voxel: f64,
+    pub num_vertices: usize,
+    pub num_faces: usize,
+    pub surface_area: f64,
+    /// Surface samples at the voxel size with outward CAD normals (verification, ICP).
+    pub samples: PointCloud,
+    /// Samples at the PPF step (the points of the pair table).
+    pub ppf_points: PointCloud,
+    pub ppf: PpfTable,
+}
+
+impl PreparedModel {
+    /// Prepares a mesh (metres). Deterministic for given parameters.
+    pub fn prepare(mesh: &Mesh, params: &PrepareParams) -> Result<Self, ModelError> {
+        let area = mesh.surface_area();
+        if area.is_nan() || area <= 0.0 {
+            return Err(ModelError::NoSurface);
+        }
+        let size = ModelSize::of_mesh(mesh);
+        if !(1e-3..=10.0).contains(&size.diameter) {
+            return Err(ModelError::ImplausibleSize { diameter_m: size.diameter });
+        }
+        let voxel = params.voxel.unwrap_or_else(|| size.default_voxel());
+        if !(voxel > 0.0 && voxel < size.diameter) {
+            return Err(ModelError::BadVoxel(voxel));
+        }
+        // Dense samples (about 30 per voxel cell of surface) reduced to one per cell give an
+        // even cloud whatever the triangulation.
+        let dense_n = ((30.0 * area / (voxel * voxel)) as usize).clamp(10_000, 2_000_000);
+        let dense = sample_surface(mesh, dense_n, params.seed);
+        let samples = voxel_downsample(&dense, voxel);
+        let step = params.ppf_step_voxels as f64 * voxel;
+        let ppf_points = voxel_downsample(&samples, step);
+        let quant = PpfQuantisation::new(step as f32, params.ppf_angle_bins, size.diameter as f32);
+        let normals = ppf_points.normals.as_ref().expect("sampled clouds carry normals");
+        let ppf = PpfTable::build(&ppf_points.points, normals, quant, params.ppf_bucket_cap);
+        Ok(Self {
+            feature_version: FEATURE_VERSION,
+            params: *params,
+            diameter: size.diameter,
+            center: size.center,
+            radius: size.radius,
+            extents: size.extents,
+            voxel,
+            num_vertices: mesh.vertices.len(),
+            num_faces: mesh.faces.len(),
+            surface_area: area,
+            samples,
+            ppf_points,
+            ppf,
+        })
+    }
+
+    /// Smallest box extent: a bound on how close two instance centers can be.
+    pub fn min_extent(&self) -> f64 {
+        self.extents.min()
+    }
+}

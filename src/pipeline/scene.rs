@@ -1,0 +1,109 @@
+//! Scene preparation, once per request: the scan resampled at the model's voxel size with
+//! normals, support planes removed, a coarser copy at the pair-feature step, and the range
+//! image used by verification.
+
+use nalgebra::{Point3, Vector3};
+
+use super::background::{Plane, PlaneRemoval, remove_support_planes};
+use super::error::PipelineError;
+use crate::cloud::PointCloud;
+use crate::geometry::KdIndex;
+use crate::geometry::normals::{NormalParams, estimate_normals};
+use crate::geometry::voxel::voxel_downsample;
+use crate::model::PreparedModel;
+use crate::pose::range_image::RangeImage;
+
+/// Oriented points with a spatial index.
+pub struct OrientedCloud {
+    pub points: Vec<Point3<f32>>,
+    pub normals: Vec<Vector3<f32>>,
+    pub index: KdIndex,
+}
+
+impl OrientedCloud {
+    pub fn new(points: Vec<Point3<f32>>, normals: Vec<Vector3<f32>>) -> Self {
+        let index = KdIndex::new(&points);
+        Self { points, normals, index }
+    }
+
+    /// The subset at `indices`, re-indexed.
+    pub fn subset(&self, indices: &[usize]) -> OrientedCloud {
+        OrientedCloud::new(
+            indices.iter().map(|&i| self.points[i]).collect(),
+            indices.iter().map(|&i| self.normals[i]).collect(),
+        )
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+}
+
+/// Everything the stages read about the scene.
+pub struct SceneData {
+    pub num_input_points: usize,
+    /// Voxel-level points without the support planes.
+    pub fine: OrientedCloud,
+    /// The same at the pair-feature step.
+    pub coarse: OrientedCloud,
+    pub planes: Vec<Plane>,
+    pub range: RangeImage,
+}
+
+/// Smallest scene worth registering against (after resampling).
+const MIN_POINTS: usize = 16;
+
+/// Prepares a scan (camera frame, camera at the origin looking along +z) for one model.
+pub fn prepare_scene(
+    scan: &PointCloud,
+    model: &PreparedModel,
+    remove_planes: bool,
+) -> Result<SceneData, PipelineError> {
+    if scan.is_empty() {
+        return Err(PipelineError::EmptyScene);
+    }
+    if let Some(i) = scan.points.iter().position(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
+    {
+        return Err(PipelineError::NonFinitePoint { index: i });
+    }
+    if !scan.points.iter().any(|p| p.z > 0.0) {
+        return Err(PipelineError::NothingInFront);
+    }
+    let voxel = model.voxel as f32;
+    let range = RangeImage::from_points(&scan.points);
+    let grid = voxel_downsample(&PointCloud::new(scan.points.clone()), voxel as f64);
+    if grid.len() < MIN_POINTS {
+        return Err(PipelineError::TooFewPoints { got: grid.len(), min: MIN_POINTS });
+    }
+    let index = KdIndex::new(&grid.points);
+    let normals = estimate_normals(
+        &grid.points,
+        &grid.points,
+        &index,
+        NormalParams { k: 12, radius: Some(3.0 * voxel) },
+        Point3::origin(),
+    )
+    .normals;
+    let (keep, planes) = if remove_planes {
+        remove_support_planes(&grid.points, &normals, &PlaneRemoval::for_model(voxel, model.diameter as f32))
+    } else {
+        (vec![true; grid.len()], Vec::new())
+    };
+    let kept: Vec<usize> = (0..grid.len()).filter(|&i| keep[i]).collect();
+    let fine_points: Vec<Point3<f32>> = kept.iter().map(|&i| grid.points[i]).collect();
+    let fine_normals: Vec<Vector3<f32>> = kept.iter().map(|&i| normals[i]).collect();
+    let step = model.params.ppf_step_voxels as f64 * model.voxel;
+    let coarse = voxel_downsample(&PointCloud::with_normals(fine_points.clone(), fine_normals.clone()), step);
+    let coarse_normals = coarse.normals.unwrap_or_default();
+    Ok(SceneData {
+        num_input_points: scan.len(),
+        fine: OrientedCloud::new(fine_points, fine_normals),
+        coarse: OrientedCloud::new(coarse.points, coarse_normals),
+        planes,
+        range,
+    })
+}

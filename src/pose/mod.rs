@@ -1,0 +1,7 @@
+//! From hypotheses to answers: refinement, verification against the scan, confidence and
+//! duplicate suppression.
+
+pub mod dedup;
+pub mod range_image;
+pub mod refine;
+pub mod verify;

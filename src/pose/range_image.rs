@@ -1,0 +1,123 @@
+//! A range image rebuilt from a scan: the nearest depth seen along each viewing ray.
+//!
+//! Verification must know where the sensor saw *through* a hypothesised object, which needs
+//! the scan as an image, not a bag of points. Scans arrive as clouds in the camera frame
+//! (camera at the origin, looking along +z); binning the points by their normalised image
+//! coordinates (x/z, y/z) at the scan's own angular pitch recovers that image without knowing
+//! the intrinsics.
+
+use nalgebra::Point3;
+use rustc_hash::FxHashMap;
+
+use crate::geometry::KdIndex;
+
+/// Depth per angular cell; cells without a return are absent.
+#[derive(Debug, Clone)]
+pub struct RangeImage {
+    /// Angular cell size (radians, in normalised image coordinates).
+    pub pitch: f64,
+    depth: FxHashMap<(i32, i32), f32>,
+}
+
+impl RangeImage {
+    /// Builds the image from scan points (those with z <= 0 are behind the camera and skipped).
+    pub fn from_points(points: &[Point3<f32>]) -> Self {
+        let pitch = estimate_pitch(points);
+        let mut depth: FxHashMap<(i32, i32), f32> = FxHashMap::default();
+        depth.reserve(points.len());
+        for p in points {
+            if let Some(c) = cell_of(p, pitch) {
+                depth.entry(c).and_modify(|z| *z = z.min(p.z)).or_insert(p.z);
+            }
+        }
+        Self { pitch, depth }
+    }
+
+    /// Cell of a point, `None` behind the camera.
+    pub fn cell(&self, p: &Point3<f32>) -> Option<(i32, i32)> {
+        cell_of(p, self.pitch)
+    }
+
+    /// Depth seen in the cell of `p`, falling back to the nearest of its 4-neighbours (a scan's
+    /// pitch is estimated, so a return can land one cell over).
+    pub fn depth_at(&self, p: &Point3<f32>) -> Option<f32> {
+        let c = self.cell(p)?;
+        if let Some(&z) = self.depth.get(&c) {
+            return Some(z);
+        }
+        [(1, 0), (-1, 0), (0, 1), (0, -1)]
+            .iter()
+            .filter_map(|d| self.depth.get(&(c.0 + d.0, c.1 + d.1)).copied())
+            .min_by(f32::total_cmp)
+    }
+
+    pub fn len(&self) -> usize {
+        self.depth.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.depth.is_empty()
+    }
+}
+
+fn cell_of(p: &Point3<f32>, pitch: f64) -> Option<(i32, i32)> {
+    if p.z <= 0.0 {
+        return None;
+    }
+    let (u, v) = (p.x as f64 / p.z as f64 / pitch, p.y as f64 / p.z as f64 / pitch);
+    (u.abs() < 1e9 && v.abs() < 1e9).then(|| (u.floor() as i32, v.floor() as i32))
+}
+
+/// Median angular distance between a point and its nearest neighbour in normalised image
+/// coordinates: the pixel pitch for a scan taken as an image.
+pub fn estimate_pitch(points: &[Point3<f32>]) -> f64 {
+    let proj: Vec<Point3<f32>> =
+        points.iter().filter(|p| p.z > 0.0).map(|p| Point3::new(p.x / p.z, p.y / p.z, 0.0)).collect();
+    if proj.len() < 2 {
+        return 1e-3;
+    }
+    let index = KdIndex::new(&proj);
+    let step = (proj.len() / 2000).max(1);
+    let mut d: Vec<f32> = proj
+        .iter()
+        .step_by(step)
+        .filter_map(|q| index.knn(q, 2).get(1).map(|n| n.distance))
+        .filter(|&x| x > 0.0)
+        .collect();
+    if d.is_empty() {
+        return 1e-3;
+    }
+    d.sort_by(f32::total_cmp);
+    d[d.len() / 2] as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pinhole scan of a plane at depth z.
+    fn plane_scan(f: f32, z: f32, w: i32, h: i32) -> Vec<Point3<f32>> {
+        let mut pts = Vec::new();
+        for v in 0..h {
+            for u in 0..w {
+                let (x, y) = ((u - w / 2) as f32 / f, (v - h / 2) as f32 / f);
+                pts.push(Point3::new(x * z, y * z, z));
+            }
+        }
+        pts
+    }
+
+    #[test]
+    fn recovers_pitch_and_depth() {
+        let pts = plane_scan(600.0, 0.5, 80, 60);
+        let img = RangeImage::from_points(&pts);
+        assert!((img.pitch - 1.0 / 600.0).abs() < 1e-6, "{}", img.pitch);
+        assert!(img.len() >= 80 * 60 * 9 / 10);
+        // A point in front of the plane on some ray sees the plane's depth.
+        let q = Point3::new(0.01f32, 0.005, 0.3);
+        assert!((img.depth_at(&q).unwrap() - 0.5).abs() < 1e-5);
+        // Outside the scan: nothing.
+        assert!(img.depth_at(&Point3::new(1.0, 0.0, 0.3)).is_none());
+        assert!(img.depth_at(&Point3::new(0.0, 0.0, -1.0)).is_none());
+    }
+}

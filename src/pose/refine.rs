@@ -1,0 +1,34 @@
+//! Pose refinement: point-to-plane ICP of the camera-facing part of the model against the scene.
+//!
+//! Only samples facing the camera at the current pose take part: the back of the model has no
+//! counterpart in a single-view scan and would otherwise be pulled onto neighbouring parts.
+
+use nalgebra::{Point3, Vector3};
+
+use crate::geometry::Pose;
+use crate::geometry::icp::{IcpParams, IcpResult, IcpTarget, icp_point_to_plane};
+use crate::geometry::transform::{rotate_vectors, transform_points};
+
+/// Camera-facing samples of the model at `pose` (camera at the origin).
+pub fn facing_samples(samples: &[Point3<f32>], normals: &[Vector3<f32>], pose: &Pose) -> Vec<Point3<f32>> {
+    let pts = transform_points(pose, samples);
+    let ns = rotate_vectors(pose, normals);
+    (0..samples.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0).map(|i| samples[i]).collect()
+}
+
+/// Coarse-to-fine ICP: a wide capture range first, then a tight one; the visible set is chosen
+/// again between the two because the first stage can turn the model noticeably.
+pub fn refine(
+    samples: &[Point3<f32>],
+    normals: &[Vector3<f32>],
+    target: &IcpTarget<'_>,
+    init: Pose,
+    voxel: f32,
+) -> IcpResult {
+    let coarse = IcpParams { max_iterations: 15, max_distance: 4.0 * voxel, ..IcpParams::for_voxel(voxel) };
+    let fine = IcpParams { max_iterations: 15, max_distance: 1.5 * voxel, ..IcpParams::for_voxel(voxel) };
+    let src = facing_samples(samples, normals, &init);
+    let first = icp_point_to_plane(&src, target, init, &coarse);
+    let src = facing_samples(samples, normals, &first.pose);
+    icp_point_to_plane(&src, target, first.pose, &fine)
+}
