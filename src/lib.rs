@@ -10,5 +10,6 @@
 //! * [`eval`]: the multi-instance scorer (MR / MP / MF, one-to-one, symmetry-aware).
 
 pub mod cloud;
-pub mod geometry;
 pub mod dataset;
+pub mod geometry;
+pub mod synth;

@@ -207,7 +207,8 @@ impl BenchSet {
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, DatasetError> {
     let bytes =
         std::fs::read(path).map_err(|e| DatasetError::Io { path: path.display().to_string(), source: e })?;
-    serde_json::from_slice(&bytes).map_err(|e| DatasetError::Json { path: path.display().to_string(), source: e })
+    serde_json::from_slice(&bytes)
+        .map_err(|e| DatasetError::Json { path: path.display().to_string(), source: e })
 }
 
 /// Writes pretty JSON (one-space indent like the Python tools) through a temp file and rename.
@@ -216,7 +217,9 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), DatasetErr
     let mut buf = Vec::new();
     let fmt = serde_json::ser::PrettyFormatter::with_indent(b" ");
     let mut ser = serde_json::Serializer::with_formatter(&mut buf, fmt);
-    value.serialize(&mut ser).map_err(|e| DatasetError::Json { path: path.display().to_string(), source: e })?;
+    value
+        .serialize(&mut ser)
+        .map_err(|e| DatasetError::Json { path: path.display().to_string(), source: e })?;
     buf.push(b'\n');
     let tmp = path.with_extension("json.tmp");
     std::fs::write(&tmp, &buf).map_err(io)?;

@@ -5,6 +5,7 @@
 
 pub mod kdtree;
 pub mod sampling;
+pub mod symmetry;
 pub mod transform;
 
 pub use kdtree::{KdIndex, Neighbor};

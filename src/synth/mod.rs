@@ -1,0 +1,2 @@
+//! `focusreg synth`: a bin-picking scene simulator in pure Rust.
+pub mod shapes;
