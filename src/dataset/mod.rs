@@ -138,6 +138,77 @@ impl SceneGt {
     }
 }
 
+/// The `scene` block of `gt.json`: what the simulator did (the bench writes every field).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SceneStats {
+    pub num_points: u64,
+    /// Points on model copies (the sum of the instances' `visible_points`).
+    pub num_instance_points: u64,
+    pub bin_inner_xyz_m: [f64; 3],
+    pub bin_wall_m: f64,
+    pub depth_noise_sigma_m: f64,
+    pub fov_vertical_deg: f64,
+    /// Copies dropped, kept in the bin, and removed because they ended outside.
+    pub n_dropped: u64,
+    pub n_in_bin: u64,
+    pub n_fell_out: u64,
+    #[serde(flatten)]
+    pub extra: Map<String, Value>,
+}
+
+/// One scene of `manifest.json`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ManifestScene {
+    pub name: String,
+    /// Scene folder relative to the set root (`scenes/<name>`).
+    pub path: String,
+    pub object: String,
+    pub num_instances: u64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub num_dropped: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub num_fell_out: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub num_points: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resolution: Option<[u32; 2]>,
+    /// Instances with visib_fract > 0.5.
+    #[serde(rename = "num_visib_gt_0.5", default, skip_serializing_if = "Option::is_none")]
+    pub num_visib_gt_half: Option<u64>,
+    #[serde(flatten)]
+    pub extra: Map<String, Value>,
+}
+
+/// One object of `manifest.json`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ManifestObject {
+    /// Mesh path relative to the set root (`models/<object>.stl`).
+    pub model: String,
+    pub n_range: [u64; 2],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bin_inner_xyz_m: Option<[f64; 3]>,
+    #[serde(flatten)]
+    pub extra: Map<String, Value>,
+}
+
+/// `manifest.json`: the scenes of a set and how they were made.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Manifest {
+    #[serde(default)]
+    pub scenes: Vec<ManifestScene>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub set: Option<String>,
+    /// Generator parameters (free-form: each simulator has its own).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub generator: Option<Value>,
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub objects: BTreeMap<String, ManifestObject>,
+    #[serde(flatten)]
+    pub extra: Map<String, Value>,
+}
+
 /// A scene folder of a set.
 #[derive(Debug, Clone)]
 pub struct SceneEntry {
@@ -246,6 +317,30 @@ mod tests {
         let back: SceneGt = serde_json::from_str(&serde_json::to_string(&gt).unwrap()).unwrap();
         assert_eq!(gt, back);
         assert_eq!(back.extra["future"], serde_json::json!([1, 2]));
+    }
+
+    #[test]
+    fn manifest_and_scene_stats_round_trip() {
+        let text = r#"{"scenes": [{"name": "duck_000", "path": "scenes/duck_000", "object": "duck",
+            "num_instances": 9, "num_dropped": 9, "num_fell_out": 0, "seed": 1600, "num_points": 123107,
+            "resolution": [640, 480], "num_visib_gt_0.5": 8, "same_poses_as": "x"}],
+            "set": "dev", "generator": {"res": [640, 480]},
+            "objects": {"duck": {"model": "models/duck.stl", "n_range": [5, 14],
+                                 "bin_inner_xyz_m": [0.244, 0.183, 0.115], "vhacd": true}},
+            "note": 1}"#;
+        let m: Manifest = serde_json::from_str(text).unwrap();
+        assert_eq!(m.scenes[0].num_visib_gt_half, Some(8));
+        assert_eq!(m.scenes[0].extra["same_poses_as"], "x");
+        assert_eq!(m.objects["duck"].extra["vhacd"], true);
+        let back: Manifest = serde_json::from_str(&serde_json::to_string(&m).unwrap()).unwrap();
+        assert_eq!(m, back);
+        assert_eq!(back.extra["note"], 1);
+        let stats = r#"{"num_points": 123107, "num_instance_points": 55427, "bin_inner_xyz_m": [0.244, 0.183, 0.115],
+            "bin_wall_m": 0.008, "depth_noise_sigma_m": 0.0003, "fov_vertical_deg": 40.0, "n_dropped": 9,
+            "n_in_bin": 9, "n_fell_out": 0, "clutter": 2}"#;
+        let s: SceneStats = serde_json::from_str(stats).unwrap();
+        assert_eq!(s.extra["clutter"], 2);
+        assert_eq!(serde_json::from_value::<SceneStats>(serde_json::to_value(&s).unwrap()).unwrap(), s);
     }
 
     #[test]

@@ -75,7 +75,7 @@ pub fn bin_for(extents: [f64; 3], n_max: usize) -> [f64; 3] {
     let area = n_max as f64 * s[0] * s[1] / layers;
     let x = (area * 4.0 / 3.0).sqrt().max(2.2 * s[0]);
     let y = 0.75 * x;
-    let h = s[0].max(2.0 * s[2]).max(0.05).min(0.15);
+    let h = s[0].max(2.0 * s[2]).clamp(0.05, 0.15);
     let mm = |v: f64| (v * 1000.0).round() / 1000.0;
     [mm(x), mm(y), mm(h)]
 }

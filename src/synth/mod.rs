@@ -2,4 +2,5 @@
 pub mod bin;
 pub mod placement;
 pub mod render;
+pub mod scene;
 pub mod shapes;

@@ -14,6 +14,7 @@
 
 use nalgebra::{Point3, Translation3, Vector3};
 use rand::Rng;
+use rayon::prelude::*;
 
 use super::bin::BinSpec;
 use super::shapes::{box_mesh, cylinder};
@@ -122,7 +123,8 @@ pub fn random_distractor<R: Rng + ?Sized>(rng: &mut R, size: f64) -> Mesh {
 struct HeightField {
     x0: f64,
     y0: f64,
-    cell: f64,
+    /// 1 / cell size.
+    inv: f64,
     nx: usize,
     ny: usize,
     h: Vec<f64>,
@@ -134,12 +136,22 @@ impl HeightField {
     fn new(half: [f64; 2], cell: f64) -> Self {
         let nx = ((2.0 * half[0] / cell).ceil() as usize).max(1);
         let ny = ((2.0 * half[1] / cell).ceil() as usize).max(1);
-        Self { x0: -half[0], y0: -half[1], cell, nx, ny, h: vec![0.0; nx * ny], dilated: vec![0.0; nx * ny] }
+        Self {
+            x0: -half[0],
+            y0: -half[1],
+            inv: 1.0 / cell,
+            nx,
+            ny,
+            h: vec![0.0; nx * ny],
+            dilated: vec![0.0; nx * ny],
+        }
     }
 
+    #[inline]
     fn cell_of(&self, x: f64, y: f64) -> usize {
-        let i = (((x - self.x0) / self.cell).floor().max(0.0) as usize).min(self.nx - 1);
-        let j = (((y - self.y0) / self.cell).floor().max(0.0) as usize).min(self.ny - 1);
+        // Float-to-int casts saturate (negative -> 0), so only the upper bound needs a clamp.
+        let i = (((x - self.x0) * self.inv) as usize).min(self.nx - 1);
+        let j = (((y - self.y0) * self.inv) as usize).min(self.ny - 1);
         j * self.nx + i
     }
 
@@ -176,6 +188,22 @@ impl Shape {
         samples.extend(&vertices);
         Self { samples, vertices }
     }
+}
+
+/// The lowest point of each `cell` x `cell` column of a point set (in x, y), in a fixed order.
+fn lowest_per_column(pts: &[Vector3<f64>], cell: f64) -> Vec<Vector3<f64>> {
+    let mut low: std::collections::BTreeMap<(i64, i64), Vector3<f64>> = std::collections::BTreeMap::new();
+    for p in pts {
+        let key = ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64);
+        low.entry(key)
+            .and_modify(|q| {
+                if p.z < q.z {
+                    *q = *p
+                }
+            })
+            .or_insert(*p);
+    }
+    low.into_values().collect()
 }
 
 /// Drops `n` copies of `model` and `n_clutter` random distractors (interleaved at random) into
@@ -224,17 +252,23 @@ pub fn drop_pile<R: Rng + ?Sized>(
         };
         let (rx, ry) = (range(lo.x, hi.x, half[0]), range(lo.y, hi.y, half[1]));
         // Lowest origin height at which every sample is `clearance` above the dilated field.
-        let rest = |x: f64, y: f64| {
-            samples
-                .iter()
+        let rest_of = |pts: &[Vector3<f64>], x: f64, y: f64| {
+            pts.iter()
                 .map(|s| field.dilated[field.cell_of(x + s.x, y + s.y)] + clearance - s.z)
                 .fold(f64::NEG_INFINITY, f64::max)
         };
+        // The search ranks positions with the body's underside only (the lowest sample per
+        // half-cell column); the chosen one is then settled with every sample.
+        let underside = lowest_per_column(&samples, 0.5 * cell);
+        let rest = |x: f64, y: f64| rest_of(&underside, x, y);
         let clamp = |v: f64, r: (f64, f64)| v.clamp(r.0, r.1);
+        // Positions are drawn first (fixed order in the stream), then scored in parallel.
+        let tries: Vec<(f64, f64)> = (0..params.xy_tries.max(1))
+            .map(|_| (uniform(rng, rx.0, rx.1), uniform(rng, ry.0, ry.1)))
+            .collect();
+        let scored: Vec<f64> = tries.par_iter().map(|&(x, y)| rest(x, y)).collect();
         let mut best: Option<(f64, f64, f64)> = None;
-        for _ in 0..params.xy_tries.max(1) {
-            let (x, y) = (uniform(rng, rx.0, rx.1), uniform(rng, ry.0, ry.1));
-            let z = rest(x, y);
+        for (&(x, y), &z) in tries.iter().zip(&scored) {
             if best.is_none_or(|b| z < b.2) {
                 best = Some((x, y, z));
             }
@@ -245,10 +279,14 @@ pub fn drop_pile<R: Rng + ?Sized>(
         for _ in 0..params.slide_steps {
             let (bx, by, bz) = best.expect("at least one try");
             let mut improved = false;
-            for _ in 0..4 {
-                let a = uniform(rng, 0.0, std::f64::consts::TAU);
-                let (x, y) = (clamp(bx + step * a.cos(), rx), clamp(by + step * a.sin(), ry));
-                let z = rest(x, y);
+            let moves: Vec<(f64, f64)> = (0..4)
+                .map(|_| {
+                    let a = uniform(rng, 0.0, std::f64::consts::TAU);
+                    (clamp(bx + step * a.cos(), rx), clamp(by + step * a.sin(), ry))
+                })
+                .collect();
+            let scored: Vec<f64> = moves.par_iter().map(|&(x, y)| rest(x, y)).collect();
+            for (&(x, y), &z) in moves.iter().zip(&scored) {
                 if z < bz - 1e-9 && best.is_none_or(|b| z < b.2) {
                     best = Some((x, y, z));
                     improved = true;
@@ -258,7 +296,8 @@ pub fn drop_pile<R: Rng + ?Sized>(
                 step *= 0.5;
             }
         }
-        let (x, y, z) = best.expect("at least one try");
+        let (x, y, _) = best.expect("at least one try");
+        let z = rest_of(&samples, x, y);
         for s in &samples {
             let c = field.cell_of(x + s.x, y + s.y);
             field.h[c] = field.h[c].max(z + s.z);

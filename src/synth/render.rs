@@ -121,7 +121,28 @@ fn project(item: &RenderItem, k: &Intrinsics, out: &mut Vec<Tri>) {
 fn raster_row(t: &Tri, v: usize, k: &Intrinsics, mut hit: impl FnMut(usize, f64)) {
     let py = v as f64;
     let dy = (py - k.cy) / k.fy;
-    for u in t.u0..=t.u1 {
+    // Span of the row inside all three edge half-planes (each is linear in u), widened by a
+    // micro-pixel: it only narrows the loop, the per-pixel test below decides. Long slivers
+    // (fine tessellations of cylinders) would otherwise scan their whole bounding box.
+    let (mut lo, mut hi) = (t.u0 as f64, t.u1 as f64);
+    for (e, (p, q)) in [(t.s[1], t.s[2]), (t.s[2], t.s[0]), (t.s[0], t.s[1])].into_iter().enumerate() {
+        // w(u) = c - slope * u >= -tol
+        let slope = t.sign * (q[1] - p[1]);
+        let c = t.sign * ((q[0] - p[0]) * (py - p[1]) + (q[1] - p[1]) * p[0]);
+        if slope > 0.0 {
+            hi = hi.min((c + t.tol[e]) / slope);
+        } else if slope < 0.0 {
+            lo = lo.max((c + t.tol[e]) / slope);
+        } else if c < -t.tol[e] {
+            return;
+        }
+    }
+    if lo > hi + 2e-6 {
+        return;
+    }
+    let ua = ((lo - 1e-6).ceil().max(t.u0 as f64)) as usize;
+    let ub = ((hi + 1e-6).floor().min(t.u1 as f64)) as usize;
+    for u in ua..=ub {
         let p = [u as f64, py];
         let w0 = t.sign * orient(t.s[1], t.s[2], p);
         let w1 = t.sign * orient(t.s[2], t.s[0], p);
