@@ -134,3 +134,4 @@ impl Default for ReadOptions {
         Self { max_points: 20_000_000, max_faces: 20_000_000, non_finite: NonFinite::Reject }
     }
 }
+

@@ -81,10 +81,9 @@ pub fn diameter(points: &[Point3<f32>]) -> f64 {
     let pts: Vec<Point3<f64>> = points.iter().map(|p| p.cast::<f64>()).collect();
     let c = centroid(points);
     let far = |from: &Point3<f64>| {
-        pts.iter()
-            .map(|p| (p - from).norm_squared())
-            .enumerate()
-            .fold((0, 0.0), |b, (i, d)| if d > b.1 { (i, d) } else { b })
+        pts.iter().map(|p| (p - from).norm_squared()).enumerate().fold((0, 0.0), |b, (i, d)| {
+            if d > b.1 { (i, d) } else { b }
+        })
     };
     // Two farthest-point sweeps give a lower bound within a factor sqrt(3) of the truth.
     let (a, _) = far(&c);
@@ -220,9 +219,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         for n in [2usize, 3, 10, 500, 2000] {
             let pts: Vec<Point3<f32>> = (0..n)
-                .map(|_| {
-                    Point3::new(rng.random::<f32>() * 3.0, rng.random::<f32>(), rng.random::<f32>() * 0.2)
-                })
+                .map(|_| Point3::new(rng.random::<f32>() * 3.0, rng.random::<f32>(), rng.random::<f32>() * 0.2))
                 .collect();
             let mut brute = 0.0f64;
             for i in 0..n {
