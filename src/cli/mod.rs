@@ -1,6 +1,8 @@
 //! Subcommands of the `focusreg` binary. Each file holds one subcommand's arguments and its
 //! `run`; they are thin: the work happens in the library.
 
+mod synth;
+
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
 
@@ -12,7 +14,10 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Simulate bin-picking scenes of one object in the bench layout (scene.ply + gt.json).
+    Synth(synth::Args),
+}
 
 pub fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
@@ -20,7 +25,9 @@ pub fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let result: anyhow::Result<()> = match cli.command {};
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Synth(args) => synth::run(args),
+    };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -24,7 +24,7 @@
 
 use std::collections::HashMap;
 
-use nalgebra::{Matrix3, Point3, SymmetricEigen, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Point3, Rotation3, SymmetricEigen, Translation3, Unit, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 use super::kdtree::KdIndex;
@@ -237,6 +237,13 @@ fn rot(axis: &Vector3<f64>, angle: f64) -> Matrix3<f64> {
     *UnitQuaternion::from_axis_angle(&Unit::new_normalize(*axis), angle).to_rotation_matrix().matrix()
 }
 
+/// The unit quaternion of an (orthonormal up to rounding) rotation matrix, in closed form.
+/// (`UnitQuaternion::from_matrix` is iterative from the identity and can stall on 180-degree
+/// rotations, which are exactly the flips searched here.)
+fn quat(m: &Matrix3<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*m))
+}
+
 fn max_abs_diff(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
     (a - b).abs().max()
 }
@@ -260,7 +267,7 @@ fn closure(gens: &[Matrix3<f64>], max_size: usize, tol: f64) -> Vec<Matrix3<f64>
         let mut next = Vec::new();
         for a in &frontier {
             for g in gens {
-                let c = *UnitQuaternion::from_matrix(&(g * a)).to_rotation_matrix().matrix();
+                let c = *quat(&(g * a)).to_rotation_matrix().matrix();
                 if group.iter().all(|m| max_abs_diff(m, &c) >= tol) && group.len() < max_size {
                     group.push(c);
                     next.push(c);
@@ -433,7 +440,7 @@ pub fn find_symmetries(mesh: &Mesh, p: &SymmetryParams) -> Symmetries {
         .filter_map(|(j, (m, sc))| {
             let sc = (*sc)?;
             let ok = j == 0 || (sc.chamfer < p.tol_chamfer && sc.p99 < p.tol_p99);
-            let angle = UnitQuaternion::from_matrix(m).angle();
+            let angle = quat(m).angle();
             ok.then_some((*m, sc, if j == 0 { -1.0 } else { angle }))
         })
         .collect();
@@ -456,7 +463,7 @@ pub fn find_symmetries(mesh: &Mesh, p: &SymmetryParams) -> Symmetries {
             if j == 0 {
                 return Pose::identity();
             }
-            let r = UnitQuaternion::from_matrix(m);
+            let r = quat(m);
             // Rotation about the centroid: x -> R (x - c) + c.
             Pose::from_parts(Translation3::from(centre.coords - r * centre.coords), r)
         })
@@ -547,6 +554,44 @@ mod tests {
         let (n, cont, c) = count(&Part::builtin("bracket").unwrap().mesh());
         assert_eq!((n, cont), (1, false));
         assert!(c.max_chamfer_kept.is_none());
+    }
+
+    /// The bench's models (`$FOCUSREG_BENCH` or `<crate>/../shared/bench`, dev set), if present.
+    fn bench_models() -> Option<std::path::PathBuf> {
+        let root = std::env::var_os("FOCUSREG_BENCH")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/bench"));
+        [root.join("dev/models"), root.join("models")].into_iter().find(|p| p.join("models.json").is_file())
+    }
+
+    #[test]
+    fn agrees_with_the_bench_models() {
+        let Some(dir) = bench_models() else {
+            eprintln!("no bench models found: skipped");
+            return;
+        };
+        let info: std::collections::BTreeMap<String, crate::dataset::ModelInfo> =
+            crate::dataset::read_json(&dir.join("models.json")).unwrap();
+        for name in ["hex_nut_M16", "hex_head_screw_M10x40", "l_bracket", "spur_gear_m3_z16"] {
+            let Some(entry) = info.get(name) else { continue };
+            let mesh = crate::cloud::read_mesh(&dir.join(&entry.file), &Default::default()).unwrap();
+            let t = std::time::Instant::now();
+            let s = find_symmetries(&mesh, &SymmetryParams::default());
+            eprintln!("{name}: {} in {:.2}s, {:?}", s.transforms.len(), t.elapsed().as_secs_f64(), s.check);
+            assert_eq!(s.transforms.len(), entry.symmetries.len(), "{name}");
+            assert!(s.continuous.is_none());
+            assert!((s.diameter - entry.diameter_m).abs() < 1e-5, "{name}: diameter {}", s.diameter);
+            // Same group: every bench symmetry is close to one found here.
+            for b in &entry.symmetries {
+                let bp = crate::geometry::transform::pose_from_row_major(b).unwrap();
+                let best = s
+                    .transforms
+                    .iter()
+                    .map(|t| crate::geometry::transform::rotation_error_deg(t, &bp))
+                    .fold(f64::INFINITY, f64::min);
+                assert!(best < 1.0, "{name}: bench symmetry {b:?} not found ({best:.2} deg)");
+            }
+        }
     }
 
     #[test]

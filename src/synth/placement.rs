@@ -110,12 +110,12 @@ pub(crate) fn index<R: Rng + ?Sized>(rng: &mut R, n: usize) -> usize {
 pub fn random_distractor<R: Rng + ?Sized>(rng: &mut R, size: f64) -> Mesh {
     if rng.random::<f64>() < 0.5 {
         box_mesh([
-            uniform(rng, 0.25, 0.7) * size,
+            uniform(rng, 0.4, 0.9) * size,
+            uniform(rng, 0.3, 0.8) * size,
             uniform(rng, 0.2, 0.6) * size,
-            uniform(rng, 0.15, 0.5) * size,
         ])
     } else {
-        cylinder(uniform(rng, 0.1, 0.25) * size, uniform(rng, 0.3, 0.8) * size, 32)
+        cylinder(uniform(rng, 0.15, 0.35) * size, uniform(rng, 0.4, 1.0) * size, 32)
     }
 }
 

@@ -1,0 +1,102 @@
+//! `focusreg synth`: simulated bin-picking scenes of one object in the bench layout.
+
+use std::path::PathBuf;
+
+use focusreg::synth::{SynthConfig, load_model, write_set};
+
+#[derive(clap::Args, Debug)]
+#[command(after_help = "Writes OUT/manifest.json, OUT/models/{models.json,<object>.stl} and \
+    OUT/scenes/<object>_<kkk>/{scene.ply,gt.json} (+ labels.bin with --labels: one little-endian \
+    int16 per scene.ply point, the instance id or -1 for bin and distractors). Running it again \
+    with another object into the same OUT adds that object to the set.")]
+pub struct Args {
+    /// Model: a mesh file in metres (STL, OBJ, PLY with faces) or builtin:NAME (bracket, nut,
+    /// screw, box, cylinder, hex_prism, tee).
+    #[arg(long, default_value = "builtin:bracket")]
+    pub mesh: String,
+    /// Output set folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Scenes to make.
+    #[arg(long, default_value_t = 5)]
+    pub scenes: usize,
+    /// Exactly this many copies per scene (instead of --n-min/--n-max).
+    #[arg(long, conflicts_with_all = ["n_min", "n_max"])]
+    pub instances: Option<usize>,
+    /// Fewest copies per scene [default: 8].
+    #[arg(long)]
+    pub n_min: Option<usize>,
+    /// Most copies per scene (also sizes the bin) [default: 20].
+    #[arg(long)]
+    pub n_max: Option<usize>,
+    /// Seed of the first scene; scene k uses seed + k.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Image width and height in pixels.
+    #[arg(long, num_args = 2, value_names = ["W", "H"], default_values_t = [640u32, 480])]
+    pub res: Vec<u32>,
+    /// Vertical field of view in degrees.
+    #[arg(long, default_value_t = 40.0)]
+    pub fov: f64,
+    /// Share of the image the outer bin rim spans (sets the camera height).
+    #[arg(long, default_value_t = 0.64)]
+    pub fill: f64,
+    /// Gaussian depth noise sigma in metres.
+    #[arg(long, default_value_t = 0.0003)]
+    pub noise: f64,
+    /// Distractor boxes/cylinders per scene (in the cloud, not in gt.json).
+    #[arg(long, default_value_t = 0)]
+    pub clutter: usize,
+    /// Object name [default: the builtin name or the file stem].
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Also write labels.bin per scene (training data only).
+    #[arg(long)]
+    pub labels: bool,
+    /// The set name recorded in manifest.json.
+    #[arg(long, default_value = "synth")]
+    pub set_name: String,
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (mesh, default_name) = load_model(&args.mesh)?;
+    let n_range = match args.instances {
+        Some(n) => (n, n),
+        None => {
+            let lo = args.n_min.unwrap_or(8);
+            (lo, args.n_max.unwrap_or(20.max(lo)))
+        }
+    };
+    let cfg = SynthConfig {
+        object: args.name.unwrap_or(default_name),
+        source: args.mesh.clone(),
+        set_name: args.set_name,
+        scenes: args.scenes,
+        n_range,
+        seed: args.seed,
+        res: (args.res[0], args.res[1]),
+        fov_vertical_deg: args.fov,
+        fill: args.fill,
+        noise_sigma: args.noise,
+        clutter: args.clutter,
+        labels: args.labels,
+        ..SynthConfig::default()
+    };
+    let s = write_set(&args.out, &mesh, &cfg)?;
+    let total: f64 = s.scene_seconds.iter().sum();
+    println!(
+        "{}: {} scenes in {} (bin {:.3} x {:.3} x {:.3} m, camera {:.3} m), {} symmetries ({:.2}s), \
+         {:.2}s per scene",
+        cfg.object,
+        s.scenes.len(),
+        args.out.display(),
+        s.bin_inner[0],
+        s.bin_inner[1],
+        s.bin_inner[2],
+        s.cam_height,
+        s.model.num_symmetries.unwrap_or(0),
+        s.symmetry_seconds,
+        total / s.scenes.len().max(1) as f64
+    );
+    Ok(())
+}

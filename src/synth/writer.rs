@@ -1,0 +1,415 @@
+//! Writes a simulated set in the bench layout: `manifest.json`, `models/models.json` and the
+//! model STL, and per scene `scenes/<object>_<kkk>/scene.ply` + `gt.json` (+ `labels.bin`).
+//!
+//! Numbers are rounded like the bench tools (poses 8 decimals, K 6, visib_fract 4, camera height
+//! 5) so the files read the same. Writing into an existing set replaces this object's models.json
+//! entry, manifest object and scenes, and keeps every other object's: a multi-object set is made
+//! by running the simulator once per object. Same config and seed give byte-identical files.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde_json::{Map, Value, json};
+
+use super::SynthConfig;
+use super::bin::{BinSpec, bin_for};
+use super::placement::index;
+use super::scene::{STREAM_COUNT, SceneParams, Setup, SimScene, simulate, stream};
+use crate::cloud::write::{ply_cloud, stl};
+use crate::cloud::{CloudError, Mesh, PlyEncoding, PointCloud, ReadOptions, StlEncoding, read_mesh};
+use crate::dataset::{
+    Camera, DatasetError, GtInstance, Manifest, ManifestObject, ManifestScene, ModelInfo, SceneGt,
+    SceneStats, read_json, write_json,
+};
+use crate::geometry::sampling::ModelSize;
+use crate::geometry::symmetry::{Symmetries, find_symmetries, is_watertight};
+use crate::geometry::transform::pose_to_row_major;
+
+/// Why a set could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Cloud(#[from] CloudError),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("{0}")]
+    Invalid(String),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SynthError + '_ {
+    move |e| SynthError::Io { path: path.display().to_string(), source: e }
+}
+
+/// What was written, with timings (not written to any file: files stay deterministic).
+#[derive(Debug, Clone)]
+pub struct SetSummary {
+    pub model: ModelInfo,
+    pub bin_inner: [f64; 3],
+    pub cam_height: f64,
+    pub scenes: Vec<ManifestScene>,
+    pub symmetry_seconds: f64,
+    /// Simulation + writing, per scene.
+    pub scene_seconds: Vec<f64>,
+}
+
+fn round(x: f64, decimals: i32) -> f64 {
+    let s = 10f64.powi(decimals);
+    let r = (x * s).round() / s;
+    if r == 0.0 { 0.0 } else { r } // no "-0.0" in the files
+}
+
+fn rounded<const N: usize>(v: [f64; N], decimals: i32) -> [f64; N] {
+    v.map(|x| round(x, decimals))
+}
+
+/// Writes a whole set for `mesh` (metres; its frame is the frame of the GT poses) into `dir`.
+pub fn write_set(dir: &Path, mesh: &Mesh, cfg: &SynthConfig) -> Result<SetSummary, SynthError> {
+    cfg.validate().map_err(SynthError::Invalid)?;
+    if mesh.faces.is_empty() || mesh.surface_area() <= 0.0 {
+        return Err(SynthError::Invalid("the model has no faces with area".into()));
+    }
+    let d = crate::geometry::sampling::diameter(&mesh.vertices);
+    if !(d > 1e-4 && d < 5.0) {
+        return Err(SynthError::Invalid(format!(
+            "model diameter {d:.4}: expected metres (a part of 0.1 mm to 5 m)"
+        )));
+    }
+    let models_dir = dir.join("models");
+    let scenes_dir = dir.join("scenes");
+    for d in [dir, &models_dir, &scenes_dir] {
+        std::fs::create_dir_all(d).map_err(io_err(d))?;
+    }
+
+    // The model as consumers will load it: write the STL, read it back, simulate with that.
+    let stl_name = format!("{}.stl", cfg.object);
+    let stl_path = models_dir.join(&stl_name);
+    write_file(&stl_path, |w| stl(w, mesh, StlEncoding::Binary))?;
+    let model = read_mesh(&stl_path, &ReadOptions::default())?;
+    let size = ModelSize::of_mesh(&model);
+    let t = Instant::now();
+    let sym = find_symmetries(&model, &cfg.symmetry);
+    let symmetry_seconds = t.elapsed().as_secs_f64();
+    let info = model_info(&model, &size, &sym, &stl_name, cfg);
+    tracing::info!(
+        "{}: {} faces, diameter {:.1} mm, {} symmetries{} ({symmetry_seconds:.2}s)",
+        cfg.object,
+        model.faces.len(),
+        size.diameter * 1e3,
+        sym.transforms.len(),
+        if sym.continuous.is_some() { " (continuous)" } else { "" }
+    );
+    let models_json = models_dir.join("models.json");
+    let mut models: std::collections::BTreeMap<String, ModelInfo> =
+        if models_json.is_file() { read_json(&models_json)? } else { Default::default() };
+    models.insert(cfg.object.clone(), info.clone());
+    write_json(&models_json, &models)?;
+
+    let e = size.extents;
+    let bin = BinSpec { inner: bin_for([e.x, e.y, e.z], cfg.n_range.1), wall: cfg.wall };
+    let setup = Setup::new(bin, cfg.res, cfg.fov_vertical_deg, cfg.fill);
+    let params =
+        SceneParams { noise_sigma: cfg.noise_sigma, clutter: cfg.clutter, placement: cfg.placement.clone() };
+    let mut entries = Vec::with_capacity(cfg.scenes);
+    let mut scene_seconds = Vec::with_capacity(cfg.scenes);
+    for k in 0..cfg.scenes {
+        let t = Instant::now();
+        let seed = cfg.seed + k as u64;
+        let (lo, hi) = cfg.n_range;
+        let n = lo + index(&mut stream(seed, STREAM_COUNT), hi - lo + 1);
+        let sim = simulate(&model, n, seed, &setup, &params);
+        let name = format!("{}_{k:03}", cfg.object);
+        let sdir = scenes_dir.join(&name);
+        std::fs::create_dir_all(&sdir).map_err(io_err(&sdir))?;
+        write_scene(&sdir, &sim, &setup, &info, cfg)?;
+        let entry = ManifestScene {
+            name: name.clone(),
+            path: format!("scenes/{name}"),
+            object: cfg.object.clone(),
+            num_instances: sim.instances.len() as u64,
+            num_dropped: Some(n as u64),
+            num_fell_out: Some(0),
+            seed: Some(seed),
+            num_points: Some(sim.scan.points.len() as u64),
+            resolution: Some([cfg.res.0, cfg.res.1]),
+            num_visib_gt_half: Some(sim.instances.iter().filter(|i| i.visib_fract() > 0.5).count() as u64),
+            extra: Map::new(),
+        };
+        let dt = t.elapsed().as_secs_f64();
+        tracing::info!("{name}: {n} copies, {} points, {dt:.2}s", sim.scan.points.len());
+        entries.push(entry);
+        scene_seconds.push(dt);
+    }
+    write_manifest(dir, cfg, &setup, &entries)?;
+    Ok(SetSummary {
+        model: info,
+        bin_inner: bin.inner,
+        cam_height: setup.cam_height,
+        scenes: entries,
+        symmetry_seconds,
+        scene_seconds,
+    })
+}
+
+/// Creates `path` and runs a writer on it, buffered.
+fn write_file(
+    path: &Path,
+    f: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> Result<(), SynthError> {
+    let file = File::create(path).map_err(io_err(path))?;
+    let mut w = BufWriter::new(file);
+    f(&mut w).and_then(|_| w.flush()).map_err(io_err(path))
+}
+
+fn model_info(model: &Mesh, size: &ModelSize, sym: &Symmetries, file: &str, cfg: &SynthConfig) -> ModelInfo {
+    let builtin = cfg.source.starts_with("builtin:");
+    let c = &sym.check;
+    let mut extra = Map::new();
+    extra.insert("extents_m".into(), json!(rounded([size.extents.x, size.extents.y, size.extents.z], 6)));
+    extra.insert("num_vertices".into(), json!(model.vertices.len()));
+    extra.insert("num_faces".into(), json!(model.faces.len()));
+    extra.insert("watertight".into(), json!(is_watertight(model)));
+    let source = if builtin {
+        format!("focusreg synth procedural part {} (src/synth/shapes.rs), metres", cfg.source)
+    } else {
+        format!("mesh file {}, metres", cfg.source)
+    };
+    extra.insert("source".into(), json!(source));
+    extra.insert("source_file".into(), json!(cfg.source));
+    extra.insert("source_to_model".into(), json!("uniform scale 1 (no rotation, no translation)"));
+    extra.insert(
+        "license".into(),
+        json!(if builtin { "Apache-2.0 (generated by focusreg)" } else { "see the source file" }),
+    );
+    extra.insert("attribution".into(), json!(if builtin { "focusreg" } else { "" }));
+    extra.insert(
+        "symmetry_check".into(),
+        json!({
+            "floor_chamfer": c.floor_chamfer, "floor_p99": c.floor_p99,
+            "max_chamfer_kept": c.max_chamfer_kept, "max_p99_kept": c.max_p99_kept,
+            "group_size": c.group_size, "rejected_in_verify": c.rejected_in_verify,
+        }),
+    );
+    let symmetries: Vec<Vec<f64>> =
+        sym.transforms.iter().map(|t| rounded(pose_to_row_major(t), 7).to_vec()).collect();
+    ModelInfo {
+        file: file.to_string(),
+        diameter_m: round(size.diameter, 6),
+        voxel_size: round(size.diameter / 40.0, 4),
+        num_symmetries: Some(symmetries.len()),
+        symmetries,
+        continuous_axis: sym.continuous.as_ref().map(|a| rounded([a.axis.x, a.axis.y, a.axis.z], 7)),
+        axis_point: sym.continuous.as_ref().map(|a| rounded([a.point.x, a.point.y, a.point.z], 7)),
+        extra,
+    }
+}
+
+fn write_scene(
+    dir: &Path,
+    sim: &SimScene,
+    setup: &Setup,
+    info: &ModelInfo,
+    cfg: &SynthConfig,
+) -> Result<(), SynthError> {
+    let cloud = PointCloud::new(sim.scan.points.clone());
+    write_file(&dir.join("scene.ply"), |w| ply_cloud(w, &cloud, PlyEncoding::BinaryLittleEndian))?;
+    let labels_path = dir.join("labels.bin");
+    if cfg.labels {
+        write_file(&labels_path, |w| {
+            for &l in &sim.scan.labels {
+                w.write_all(&(l.clamp(-1, i16::MAX as i32) as i16).to_le_bytes())?;
+            }
+            Ok(())
+        })?;
+    } else if labels_path.is_file() {
+        // A stale file from an earlier run with labels would no longer match the scene.
+        std::fs::remove_file(&labels_path).map_err(io_err(&labels_path))?;
+    }
+    let k = &setup.intrinsics;
+    let camera = Camera {
+        width: k.width,
+        height: k.height,
+        k: rounded(k.k(), 6),
+        convention: Some(
+            "OpenCV: x right, y down, z forward; u = fx*x/z + cx lands on integer pixel indices".into(),
+        ),
+        height_above_bin_floor_m: Some(round(setup.cam_height, 5)),
+        t_cam_world: Some(rounded(pose_to_row_major(&setup.t_cam_world), 8).to_vec()),
+        extra: Map::new(),
+    };
+    let instances = sim
+        .instances
+        .iter()
+        .map(|i| GtInstance {
+            id: i.id as i64,
+            pose: rounded(pose_to_row_major(&i.pose), 8).to_vec(),
+            visible_points: i.visible_points as u64,
+            visib_fract: round(i.visib_fract(), 4),
+            px_count_all: i.px_count_all as u64,
+            extra: Map::new(),
+        })
+        .collect();
+    let mut stats_extra = Map::new();
+    stats_extra.insert("clutter".into(), json!(cfg.clutter));
+    stats_extra.insert("generator".into(), json!("focusreg synth (height-field drop, exact z-buffer)"));
+    let stats = SceneStats {
+        num_points: sim.scan.points.len() as u64,
+        num_instance_points: sim.num_instance_points as u64,
+        bin_inner_xyz_m: setup.bin.inner,
+        bin_wall_m: setup.bin.wall,
+        depth_noise_sigma_m: cfg.noise_sigma,
+        fov_vertical_deg: setup.fov_vertical_deg,
+        n_dropped: sim.instances.len() as u64,
+        n_in_bin: sim.instances.len() as u64,
+        n_fell_out: 0,
+        extra: stats_extra,
+    };
+    let gt = SceneGt {
+        model: format!("../../models/{}", info.file),
+        units: "m".into(),
+        voxel_size: Some(info.voxel_size),
+        camera: Some(camera),
+        instances,
+        seed: Some(sim.seed),
+        scene: Some(serde_json::to_value(&stats).map_err(|e| SynthError::Invalid(e.to_string()))?),
+        extra: Map::new(),
+    };
+    write_json(&dir.join("gt.json"), &gt)?;
+    Ok(())
+}
+
+fn write_manifest(
+    dir: &Path,
+    cfg: &SynthConfig,
+    setup: &Setup,
+    entries: &[ManifestScene],
+) -> Result<(), SynthError> {
+    let path: PathBuf = dir.join("manifest.json");
+    let mut man: Manifest = if path.is_file() { read_json(&path)? } else { Manifest::default() };
+    man.scenes.retain(|s| s.object != cfg.object);
+    man.scenes.extend(entries.iter().cloned());
+    man.scenes.sort_by(|a, b| a.name.cmp(&b.name));
+    man.set = Some(cfg.set_name.clone());
+    let p = &cfg.placement;
+    man.generator = Some(json!({
+        "simulator": "focusreg synth",
+        "version": env!("CARGO_PKG_VERSION"),
+        "res": [cfg.res.0, cfg.res.1],
+        "fov_deg": cfg.fov_vertical_deg,
+        "fill": cfg.fill,
+        "noise_sigma_m": cfg.noise_sigma,
+        "wall_m": cfg.wall,
+        "clutter": cfg.clutter,
+        "placement": {"method": "height-field drop", "clearance_m": p.clearance, "xy_tries": p.xy_tries,
+                      "slide_steps": p.slide_steps},
+        "seed_base": cfg.seed,
+        "scenes_per_object": cfg.scenes,
+        "seed_rule": "seed = seed_base + scene_index",
+        "n_rule": "n = n_min + floor(u * (n_max - n_min + 1)), u the first f64 of ChaCha8(seed) stream 0",
+    }));
+    let mut extra = Map::new();
+    extra.insert("seed_base".into(), Value::from(cfg.seed));
+    extra.insert("clutter".into(), Value::from(cfg.clutter));
+    man.objects.insert(
+        cfg.object.clone(),
+        ManifestObject {
+            model: format!("models/{}.stl", cfg.object),
+            n_range: [cfg.n_range.0 as u64, cfg.n_range.1 as u64],
+            bin_inner_xyz_m: Some(setup.bin.inner),
+            extra,
+        },
+    );
+    write_json(&path, &man)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::BenchSet;
+    use crate::synth::shapes::Part;
+
+    fn small(object: &str, source: &str) -> SynthConfig {
+        SynthConfig {
+            object: object.into(),
+            source: source.into(),
+            scenes: 2,
+            n_range: (3, 6),
+            res: (320, 240),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn writes_a_readable_bench_set() {
+        let dir = tempfile::tempdir().unwrap();
+        let nut = Part::builtin("nut").unwrap().mesh();
+        let s = write_set(
+            dir.path(),
+            &nut,
+            &SynthConfig { labels: true, clutter: 1, ..small("nut", "builtin:nut") },
+        )
+        .unwrap();
+        assert_eq!(s.model.num_symmetries, Some(12));
+        // A second object joins the set without disturbing the first.
+        let bracket = Part::builtin("bracket").unwrap().mesh();
+        write_set(dir.path(), &bracket, &small("bracket", "builtin:bracket")).unwrap();
+        let set = BenchSet::open(dir.path()).unwrap();
+        assert_eq!(set.models.len(), 2);
+        assert_eq!(set.scenes.len(), 4);
+        let man: Manifest = read_json(&dir.path().join("manifest.json")).unwrap();
+        assert_eq!(man.scenes.len(), 4);
+        assert_eq!(man.objects.len(), 2);
+        for e in &set.scenes {
+            let gt = e.read_gt().unwrap();
+            let (name, info) = set.model_for(&e.name, &gt).unwrap();
+            assert!(e.name.starts_with(name));
+            let cloud = crate::cloud::read_cloud(&e.cloud_path(), &ReadOptions::default()).unwrap();
+            let stats: SceneStats = serde_json::from_value(gt.scene.clone().unwrap()).unwrap();
+            assert_eq!(stats.num_points as usize, cloud.len());
+            assert_eq!(gt.instances.iter().map(|i| i.visible_points).sum::<u64>(), stats.num_instance_points);
+            assert_eq!(gt.voxel_size, Some(info.voxel_size));
+            let ms = man.scenes.iter().find(|m| m.name == e.name).unwrap();
+            assert_eq!(ms.num_instances as usize, gt.instances.len());
+            assert!((3..=6).contains(&gt.instances.len()));
+            let labels = e.dir.join("labels.bin");
+            if name == "nut" {
+                let bytes = std::fs::read(&labels).unwrap();
+                assert_eq!(bytes.len(), 2 * cloud.len());
+                let ids: Vec<i16> = bytes.chunks(2).map(|b| i16::from_le_bytes([b[0], b[1]])).collect();
+                assert_eq!(ids.iter().filter(|&&l| l >= 0).count() as u64, stats.num_instance_points);
+                assert!(ids.iter().all(|&l| l >= -1 && (l as i64) < gt.instances.len() as i64));
+            } else {
+                assert!(!labels.exists());
+            }
+        }
+    }
+
+    #[test]
+    fn rejects_bad_settings() {
+        let dir = tempfile::tempdir().unwrap();
+        let m = Part::builtin("box").unwrap().mesh();
+        for cfg in [
+            SynthConfig { n_range: (5, 2), ..small("box", "builtin:box") },
+            SynthConfig { object: "../x".into(), ..small("box", "builtin:box") },
+            SynthConfig { fill: 0.0, ..small("box", "builtin:box") },
+        ] {
+            assert!(matches!(write_set(dir.path(), &m, &cfg), Err(SynthError::Invalid(_))), "{cfg:?}");
+        }
+        let mut mm = m.clone();
+        for v in &mut mm.vertices {
+            *v *= 1000.0; // millimetres
+        }
+        assert!(matches!(
+            write_set(dir.path(), &mm, &small("box", "builtin:box")),
+            Err(SynthError::Invalid(_))
+        ));
+    }
+}
