@@ -181,3 +181,32 @@ fn synth_set_is_consistent_and_deterministic() {
     }
     assert!(checked >= 6, "only {checked} instances checked");
 }
+
+#[test]
+fn default_invocation_makes_a_bracket_set() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let status = Command::new(env!("CARGO_BIN_EXE_focusreg"))
+        .args(["synth", "--out"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .status()
+        .expect("run focusreg");
+    assert!(status.success());
+    let set = BenchSet::open(&out).unwrap();
+    assert_eq!(set.scenes.len(), 5);
+    assert_eq!(set.models["bracket"].num_symmetries, Some(1));
+    for s in &set.scenes {
+        let gt = s.read_gt().unwrap();
+        assert!((8..=20).contains(&gt.instances.len()), "{}: {}", s.name, gt.instances.len());
+        assert_eq!(gt.camera.unwrap().k, [659.394581, 0.0, 320.0, 0.0, 659.394581, 240.0, 0.0, 0.0, 1.0]);
+    }
+    // Bad arguments fail cleanly.
+    let bad = Command::new(env!("CARGO_BIN_EXE_focusreg"))
+        .args(["synth", "--mesh", "builtin:teapot", "--out"])
+        .arg(tmp.path().join("x"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown built-in"));
+}

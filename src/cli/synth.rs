@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use focusreg::synth::{SynthConfig, load_model, write_set};
+use focusreg::synth::{PlacementParams, SynthConfig, load_model, write_set};
 
 #[derive(clap::Args, Debug)]
 #[command(after_help = "Writes OUT/manifest.json, OUT/models/{models.json,<object>.stl} and \
@@ -47,6 +47,10 @@ pub struct Args {
     /// Distractor boxes/cylinders per scene (in the cloud, not in gt.json).
     #[arg(long, default_value_t = 0)]
     pub clutter: usize,
+    /// Random orientations tried per copy, keeping the lowest-resting one: 1 keeps orientations
+    /// uniform; more gives flatter, more physical-looking piles (orientations then biased).
+    #[arg(long, default_value_t = 1)]
+    pub orientation_tries: usize,
     /// Object name [default: the builtin name or the file stem].
     #[arg(long)]
     pub name: Option<String>,
@@ -80,6 +84,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         noise_sigma: args.noise,
         clutter: args.clutter,
         labels: args.labels,
+        placement: PlacementParams {
+            orientation_tries: args.orientation_tries,
+            ..PlacementParams::default()
+        },
         ..SynthConfig::default()
     };
     let s = write_set(&args.out, &mesh, &cfg)?;

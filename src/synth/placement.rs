@@ -34,13 +34,16 @@ pub struct PlacementParams {
     /// Local downhill moves after the random tries (4 candidates each, step halving from a
     /// quarter of the largest extent when none is lower).
     pub slide_steps: usize,
+    /// Random orientations tried per body; the one resting with the lowest centre wins. 1 (the
+    /// default) keeps orientations uniform; more favours flat-lying poses, as gravity would.
+    pub orientation_tries: usize,
     /// Height-field cell in metres; `None`: diameter / 60, within 0.25-4 mm.
     pub cell: Option<f64>,
 }
 
 impl Default for PlacementParams {
     fn default() -> Self {
-        Self { clearance: 0.0003, xy_tries: 32, slide_steps: 24, cell: None }
+        Self { clearance: 0.0003, xy_tries: 32, slide_steps: 24, orientation_tries: 1, cell: None }
     }
 }
 
@@ -123,7 +126,8 @@ pub fn random_distractor<R: Rng + ?Sized>(rng: &mut R, size: f64) -> Mesh {
 struct HeightField {
     x0: f64,
     y0: f64,
-    /// 1 / cell size.
+    cell: f64,
+    /// 1 / cell.
     inv: f64,
     nx: usize,
     ny: usize,
@@ -139,6 +143,7 @@ impl HeightField {
         Self {
             x0: -half[0],
             y0: -half[1],
+            cell,
             inv: 1.0 / cell,
             nx,
             ny,
@@ -175,6 +180,8 @@ impl HeightField {
 struct Shape {
     samples: Vec<Vector3<f64>>,
     vertices: Vec<Vector3<f64>>,
+    /// Mean of the surface samples (the height that ranks orientation candidates).
+    centroid: Vector3<f64>,
 }
 
 impl Shape {
@@ -185,8 +192,9 @@ impl Shape {
         let cloud = sample_surface(mesh, n, rng.random::<u64>());
         let vertices: Vec<Vector3<f64>> = mesh.vertices.iter().map(|p| p.coords.cast::<f64>()).collect();
         let mut samples: Vec<Vector3<f64>> = cloud.points.iter().map(|p| p.coords.cast::<f64>()).collect();
+        let centroid = samples.iter().sum::<Vector3<f64>>() / samples.len().max(1) as f64;
         samples.extend(&vertices);
-        Self { samples, vertices }
+        Self { samples, vertices, centroid }
     }
 }
 
@@ -204,6 +212,78 @@ fn lowest_per_column(pts: &[Vector3<f64>], cell: f64) -> Vec<Vector3<f64>> {
             .or_insert(*p);
     }
     low.into_values().collect()
+}
+
+/// Where a body with orientation `rot` comes to rest: the best of the random x, y tries, slid
+/// downhill, then settled with every sample. Returns x, y, z of the mesh origin and the rotated
+/// samples.
+fn settle<R: Rng + ?Sized>(
+    shape: &Shape,
+    rot: nalgebra::UnitQuaternion<f64>,
+    field: &HeightField,
+    clearance: f64,
+    largest: f64,
+    params: &PlacementParams,
+    rng: &mut R,
+) -> (f64, f64, f64, Vec<Vector3<f64>>) {
+    let (cell, half) = (field.cell, [-field.x0, -field.y0]);
+    let samples: Vec<Vector3<f64>> = shape.samples.iter().map(|s| rot * s).collect();
+    let verts: Vec<Point3<f32>> =
+        shape.vertices.iter().map(|v| Point3::from((rot * v).cast::<f32>())).collect();
+    let (lo, hi) = bounds(&verts);
+    // Range of the mesh origin that keeps the footprint inside the inner walls.
+    let range = |lo: f32, hi: f32, half: f64| {
+        let (a, b) = (-half + clearance - lo as f64, half - clearance - hi as f64);
+        if a <= b { (a, b) } else { ((a + b) / 2.0, (a + b) / 2.0) }
+    };
+    let (rx, ry) = (range(lo.x, hi.x, half[0]), range(lo.y, hi.y, half[1]));
+    // Lowest origin height at which every sample is `clearance` above the dilated field.
+    let rest_of = |pts: &[Vector3<f64>], x: f64, y: f64| {
+        pts.iter()
+            .map(|s| field.dilated[field.cell_of(x + s.x, y + s.y)] + clearance - s.z)
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    // The search ranks positions with the body's underside only (the lowest sample per
+    // half-cell column); the chosen one is then settled with every sample.
+    let underside = lowest_per_column(&samples, 0.5 * cell);
+    let rest = |x: f64, y: f64| rest_of(&underside, x, y);
+    let clamp = |v: f64, r: (f64, f64)| v.clamp(r.0, r.1);
+    // Positions are drawn first (fixed order in the stream), then scored in parallel.
+    let tries: Vec<(f64, f64)> =
+        (0..params.xy_tries.max(1)).map(|_| (uniform(rng, rx.0, rx.1), uniform(rng, ry.0, ry.1))).collect();
+    let scored: Vec<f64> = tries.par_iter().map(|&(x, y)| rest(x, y)).collect();
+    let mut best: Option<(f64, f64, f64)> = None;
+    for (&(x, y), &z) in tries.iter().zip(&scored) {
+        if best.is_none_or(|b| z < b.2) {
+            best = Some((x, y, z));
+        }
+    }
+    // Slide downhill: random nearby moves that lower the body, with a shrinking step (the
+    // body keeps its orientation, as a part sliding off a heap would roughly).
+    let mut step = 0.25 * largest;
+    for _ in 0..params.slide_steps {
+        let (bx, by, bz) = best.expect("at least one try");
+        let mut improved = false;
+        let moves: Vec<(f64, f64)> = (0..4)
+            .map(|_| {
+                let a = uniform(rng, 0.0, std::f64::consts::TAU);
+                (clamp(bx + step * a.cos(), rx), clamp(by + step * a.sin(), ry))
+            })
+            .collect();
+        let scored: Vec<f64> = moves.par_iter().map(|&(x, y)| rest(x, y)).collect();
+        for (&(x, y), &z) in moves.iter().zip(&scored) {
+            if z < bz - 1e-9 && best.is_none_or(|b| z < b.2) {
+                best = Some((x, y, z));
+                improved = true;
+            }
+        }
+        if !improved {
+            step *= 0.5;
+        }
+    }
+    let (x, y, _) = best.expect("at least one try");
+    let z = rest_of(&samples, x, y);
+    (x, y, z, samples)
 }
 
 /// Drops `n` copies of `model` and `n_clutter` random distractors (interleaved at random) into
@@ -240,71 +320,26 @@ pub fn drop_pile<R: Rng + ?Sized>(
             BodyKind::Instance(_) => &model_shape,
             BodyKind::Clutter(k) => &clutter_shapes[k],
         };
-        let rot = random_rotation(rng);
-        let samples: Vec<Vector3<f64>> = shape.samples.iter().map(|s| rot * s).collect();
-        let verts: Vec<Point3<f32>> =
-            shape.vertices.iter().map(|v| Point3::from((rot * v).cast::<f32>())).collect();
-        let (lo, hi) = bounds(&verts);
-        // Range of the mesh origin that keeps the footprint inside the inner walls.
-        let range = |lo: f32, hi: f32, half: f64| {
-            let (a, b) = (-half + clearance - lo as f64, half - clearance - hi as f64);
-            if a <= b { (a, b) } else { ((a + b) / 2.0, (a + b) / 2.0) }
-        };
-        let (rx, ry) = (range(lo.x, hi.x, half[0]), range(lo.y, hi.y, half[1]));
-        // Lowest origin height at which every sample is `clearance` above the dilated field.
-        let rest_of = |pts: &[Vector3<f64>], x: f64, y: f64| {
-            pts.iter()
-                .map(|s| field.dilated[field.cell_of(x + s.x, y + s.y)] + clearance - s.z)
-                .fold(f64::NEG_INFINITY, f64::max)
-        };
-        // The search ranks positions with the body's underside only (the lowest sample per
-        // half-cell column); the chosen one is then settled with every sample.
-        let underside = lowest_per_column(&samples, 0.5 * cell);
-        let rest = |x: f64, y: f64| rest_of(&underside, x, y);
-        let clamp = |v: f64, r: (f64, f64)| v.clamp(r.0, r.1);
-        // Positions are drawn first (fixed order in the stream), then scored in parallel.
-        let tries: Vec<(f64, f64)> = (0..params.xy_tries.max(1))
-            .map(|_| (uniform(rng, rx.0, rx.1), uniform(rng, ry.0, ry.1)))
-            .collect();
-        let scored: Vec<f64> = tries.par_iter().map(|&(x, y)| rest(x, y)).collect();
-        let mut best: Option<(f64, f64, f64)> = None;
-        for (&(x, y), &z) in tries.iter().zip(&scored) {
-            if best.is_none_or(|b| z < b.2) {
-                best = Some((x, y, z));
+        // Orientation candidates (one by default: uniform orientations); with more, the one whose
+        // centre rests lowest wins, which favours flat-lying poses as gravity would.
+        let mut chosen: Option<(f64, Pose, Vec<Vector3<f64>>)> = None;
+        for _ in 0..params.orientation_tries.max(1) {
+            let rot = random_rotation(rng);
+            let (x, y, z, samples) = settle(shape, rot, &field, clearance, largest, params, rng);
+            let centre_z = z + (rot * shape.centroid).z;
+            if chosen.as_ref().is_none_or(|c| centre_z < c.0) {
+                chosen = Some((centre_z, Pose::from_parts(Translation3::new(x, y, z), rot), samples));
             }
         }
-        // Slide downhill: random nearby moves that lower the body, with a shrinking step (the
-        // body keeps its orientation, as a part sliding off a heap would roughly).
-        let mut step = 0.25 * largest;
-        for _ in 0..params.slide_steps {
-            let (bx, by, bz) = best.expect("at least one try");
-            let mut improved = false;
-            let moves: Vec<(f64, f64)> = (0..4)
-                .map(|_| {
-                    let a = uniform(rng, 0.0, std::f64::consts::TAU);
-                    (clamp(bx + step * a.cos(), rx), clamp(by + step * a.sin(), ry))
-                })
-                .collect();
-            let scored: Vec<f64> = moves.par_iter().map(|&(x, y)| rest(x, y)).collect();
-            for (&(x, y), &z) in moves.iter().zip(&scored) {
-                if z < bz - 1e-9 && best.is_none_or(|b| z < b.2) {
-                    best = Some((x, y, z));
-                    improved = true;
-                }
-            }
-            if !improved {
-                step *= 0.5;
-            }
-        }
-        let (x, y, _) = best.expect("at least one try");
-        let z = rest_of(&samples, x, y);
+        let (_, pose, samples) = chosen.expect("at least one orientation");
+        let (x, y, z) = (pose.translation.x, pose.translation.y, pose.translation.z);
         for s in &samples {
             let c = field.cell_of(x + s.x, y + s.y);
             field.h[c] = field.h[c].max(z + s.z);
             top = top.max(z + s.z);
         }
         field.update_dilated();
-        bodies.push(PlacedBody { kind, pose: Pose::from_parts(Translation3::new(x, y, z), rot) });
+        bodies.push(PlacedBody { kind, pose });
     }
     Pile { bodies, clutter, cell, top }
 }
@@ -395,11 +430,14 @@ mod tests {
 
     #[test]
     fn piles_do_not_interpenetrate() {
-        for (name, n, clutter, seed) in [("bracket", 16, 0, 1u64), ("nut", 20, 3, 2), ("screw", 14, 2, 3)] {
+        for (name, n, clutter, seed, tries) in
+            [("bracket", 16, 0, 1u64, 1), ("nut", 20, 3, 2, 1), ("screw", 14, 2, 3, 1), ("tee", 14, 1, 4, 4)]
+        {
             let model = Part::builtin(name).unwrap().mesh();
             let bin = bin_of(&model, n);
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let pile = drop_pile(&model, n, clutter, &bin, &PlacementParams::default(), &mut rng);
+            let params = PlacementParams { orientation_tries: tries, ..Default::default() };
+            let pile = drop_pile(&model, n, clutter, &bin, &params, &mut rng);
             assert_eq!(pile.bodies.len(), n + clutter);
             assert_eq!(pile.instance_poses().len(), n);
             assert_eq!(pile.clutter.len(), clutter);
@@ -414,6 +452,23 @@ mod tests {
             assert!(min_z < 0.002, "{name}: lowest body {min_z} above the floor");
             assert!(pile.top < 0.15, "{name}: pile top {}", pile.top);
         }
+    }
+
+    #[test]
+    fn orientation_tries_flatten_the_pile() {
+        let model = Part::builtin("nut").unwrap().mesh();
+        let bin = bin_of(&model, 16);
+        let mean_top = |tries: usize| {
+            (0..4u64)
+                .map(|seed| {
+                    let params = PlacementParams { orientation_tries: tries, ..Default::default() };
+                    drop_pile(&model, 16, 0, &bin, &params, &mut ChaCha8Rng::seed_from_u64(seed)).top
+                })
+                .sum::<f64>()
+                / 4.0
+        };
+        let (uniform, settled) = (mean_top(1), mean_top(6));
+        assert!(settled < 0.85 * uniform, "pile top {settled:.4} with 6 tries vs {uniform:.4} with 1");
     }
 
     #[test]

@@ -293,6 +293,15 @@ fn write_manifest(
 ) -> Result<(), SynthError> {
     let path: PathBuf = dir.join("manifest.json");
     let mut man: Manifest = if path.is_file() { read_json(&path)? } else { Manifest::default() };
+    // This object's scenes from an earlier, longer run would linger on disk (and be picked up
+    // by readers that list scene folders): remove those the old manifest recorded.
+    for old in man.scenes.iter().filter(|s| s.object == cfg.object) {
+        let stale = dir.join(&old.path);
+        let inside = stale.parent() == Some(dir.join("scenes").as_path());
+        if inside && !entries.iter().any(|e| e.name == old.name) && stale.join("gt.json").is_file() {
+            std::fs::remove_dir_all(&stale).map_err(io_err(&stale))?;
+        }
+    }
     man.scenes.retain(|s| s.object != cfg.object);
     man.scenes.extend(entries.iter().cloned());
     man.scenes.sort_by(|a, b| a.name.cmp(&b.name));
@@ -308,7 +317,7 @@ fn write_manifest(
         "wall_m": cfg.wall,
         "clutter": cfg.clutter,
         "placement": {"method": "height-field drop", "clearance_m": p.clearance, "xy_tries": p.xy_tries,
-                      "slide_steps": p.slide_steps},
+                      "slide_steps": p.slide_steps, "orientation_tries": p.orientation_tries},
         "seed_base": cfg.seed,
         "scenes_per_object": cfg.scenes,
         "seed_rule": "seed = seed_base + scene_index",
@@ -390,6 +399,16 @@ mod tests {
                 assert!(!labels.exists());
             }
         }
+    }
+
+    #[test]
+    fn a_shorter_rerun_removes_stale_scenes() {
+        let dir = tempfile::tempdir().unwrap();
+        let m = Part::builtin("box").unwrap().mesh();
+        write_set(dir.path(), &m, &SynthConfig { scenes: 3, ..small("box", "builtin:box") }).unwrap();
+        write_set(dir.path(), &m, &SynthConfig { scenes: 1, ..small("box", "builtin:box") }).unwrap();
+        let set = BenchSet::open(dir.path()).unwrap();
+        assert_eq!(set.scenes.iter().map(|s| s.name.as_str()).collect::<Vec<_>>(), ["box_000"]);
     }
 
     #[test]
