@@ -5,9 +5,10 @@
 //! contact, `clearance` above it. The height field is built from dense surface samples (plus the
 //! mesh vertices) of the placed bodies; the body's own samples are compared with the field
 //! dilated by one cell, so that surfaces between samples cannot slip through. Several random x, y
-//! are tried per body and the lowest resting place is kept, which fills hollows roughly the way
-//! gravity would without biasing the orientation. Bodies never leave the bin: the footprint of
-//! every copy stays inside the inner walls, so `n_fell_out` is always 0.
+//! are tried per body, the best slid downhill, and the lowest resting place kept, which fills
+//! hollows roughly the way gravity would without biasing the orientation (optionally several
+//! orientations compete too, see [`PlacementParams::orientation_tries`]). Bodies never leave the
+//! bin: the footprint of every copy stays inside the inner walls, so `n_fell_out` is always 0.
 //!
 //! The result is not a physically stable pile (a body rests on its first contact point), but it
 //! is free of interpenetration, which is what ground truth needs.
@@ -50,7 +51,7 @@ impl Default for PlacementParams {
 /// What a placed body is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BodyKind {
-    /// Copy `k` of the model (k counts copies in drop order).
+    /// Copy `k` of the model: its instance id (the drop order is shuffled).
     Instance(usize),
     /// Distractor `k` of [`Pile::clutter`].
     Clutter(usize),

@@ -446,6 +446,7 @@ pub fn builtin(name: &str) -> Option<Mesh> {
 mod tests {
     use super::*;
     use crate::geometry::symmetry::{is_watertight, mass_properties};
+    use crate::synth::placement::contains;
 
     fn poly_area(p: &[[f64; 2]]) -> f64 {
         signed_area2(p).abs() / 2.0
@@ -560,33 +561,9 @@ mod tests {
             let out = centre + n * 1e-5;
             let inn = centre - n * 1e-5;
             assert!(n.norm() > 0.5, "{name}: face {f} is degenerate");
-            assert!(!point_inside(m, &out), "{name}: face {f} normal points inward {:?}", m.triangle(f));
-            assert!(point_inside(m, &inn), "{name}: face {f} has no inside behind it");
+            assert!(!contains(m, &out), "{name}: face {f} normal points inward {:?}", m.triangle(f));
+            assert!(contains(m, &inn), "{name}: face {f} has no inside behind it");
         }
-    }
-
-    /// Ray-parity inside test along an oblique direction.
-    fn point_inside(m: &Mesh, p: &Point3<f64>) -> bool {
-        let d = nalgebra::Vector3::new(0.5123, 0.3311, 0.7915).normalize();
-        let mut hits = 0;
-        for f in 0..m.faces.len() {
-            let [a, b, c] = m.triangle(f).map(|v| v.cast::<f64>());
-            let (e1, e2) = (b - a, c - a);
-            let h = d.cross(&e2);
-            let det = e1.dot(&h);
-            if det.abs() < 1e-18 {
-                continue;
-            }
-            let s = p - a;
-            let u = s.dot(&h) / det;
-            let q = s.cross(&e1);
-            let v = d.dot(&q) / det;
-            let t = e2.dot(&q) / det;
-            if u >= 0.0 && v >= 0.0 && u + v <= 1.0 && t > 0.0 {
-                hits += 1;
-            }
-        }
-        hits % 2 == 1
     }
 
     fn ngon_area(r: f64, n: usize) -> f64 {
