@@ -25,3 +25,4 @@ pub mod matching;
 pub mod model;
 pub mod pipeline;
 pub mod pose;
+pub mod synth;

@@ -6,6 +6,7 @@ mod bench_kernels;
 mod common;
 mod eval;
 mod register;
+mod synth;
 
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
@@ -27,6 +28,8 @@ enum Command {
     BenchKernels(bench_kernels::Args),
     /// Score prediction files against a bench set's ground truth (MR / MP / MF), as evaluate.py.
     Eval(eval::Args),
+    /// Simulate bin-picking scenes of one object in the bench layout (scene.ply + gt.json).
+    Synth(synth::Args),
 }
 
 pub fn main() -> std::process::ExitCode {
@@ -40,6 +43,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Bench(a) => bench::run(a),
         Command::BenchKernels(a) => bench_kernels::run(a),
         Command::Eval(args) => eval::run(args),
+        Command::Synth(args) => synth::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

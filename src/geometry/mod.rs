@@ -10,6 +10,7 @@ pub mod kdtree;
 pub mod normals;
 pub mod procrustes;
 pub mod sampling;
+pub mod symmetry;
 pub mod transform;
 pub mod voxel;
 
