@@ -12,18 +12,41 @@ use crate::pipeline::scene::SceneData;
 /// Point-pair matching of one proposal.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PpfMatcher {
-    /// Every n-th proposal point is a reference point.
+    /// Every n-th proposal point within `ref_radius` model radii of the center is a
+    /// reference point.
     pub ref_stride: usize,
+    pub ref_radius: f64,
     /// Pose clusters: rotation threshold (degrees) and translation threshold (diameters).
     pub cluster_rotation_deg: f64,
     pub cluster_translation: f64,
     /// Hypotheses returned per proposal.
     pub max_hypotheses: usize,
+    /// Peaks kept per reference point before the center gate.
+    pub peaks_per_ref: usize,
+    /// A vote counts only when it puts the model center within this fraction of the model's
+    /// smallest extent of the proposal center: the crop also holds neighbouring parts, and
+    /// without the gate the best-visible neighbour wins every proposal it touches.
+    pub center_gate_extent: f64,
 }
 
 impl Default for PpfMatcher {
     fn default() -> Self {
-        Self { ref_stride: 2, cluster_rotation_deg: 15.0, cluster_translation: 0.1, max_hypotheses: 3 }
+        Self {
+            ref_stride: 3,
+            ref_radius: 1.0,
+            cluster_rotation_deg: 15.0,
+            cluster_translation: 0.1,
+            max_hypotheses: 3,
+            peaks_per_ref: 3,
+            center_gate_extent: 0.5,
+        }
+    }
+}
+
+impl PpfMatcher {
+    /// The center gate in metres, kept between two voxels and a quarter diameter.
+    pub fn center_gate(&self, model: &PreparedModel) -> f64 {
+        (self.center_gate_extent * model.min_extent()).clamp(2.0 * model.voxel, 0.25 * model.diameter)
     }
 }
 
@@ -39,7 +62,14 @@ impl Matcher for PpfMatcher {
         model: &PreparedModel,
     ) -> Vec<Hypothesis> {
         let crop = scene.coarse.subset(&proposal.coarse);
-        let refs: Vec<usize> = (0..crop.len()).step_by(self.ref_stride.max(1)).collect();
+        // Reference points near the center are on the instance more often than those at the
+        // rim of the crop, which mostly belong to neighbours.
+        let c = proposal.center.position.cast::<f32>();
+        let inner = (self.ref_radius * model.radius) as f32;
+        let refs: Vec<usize> = (0..crop.len())
+            .filter(|&i| (crop.points[i] - c).norm() <= inner)
+            .step_by(self.ref_stride.max(1))
+            .collect();
         let votes = vote(
             &VoteScene { points: &crop.points, normals: &crop.normals, index: &crop.index },
             &VoteModel {
@@ -49,8 +79,13 @@ impl Matcher for PpfMatcher {
                 diameter: model.diameter as f32,
             },
             &refs,
-            &VoteParams { peaks_per_ref: 2, ..VoteParams::default() },
+            &VoteParams { peaks_per_ref: self.peaks_per_ref, ..VoteParams::default() },
         );
+        let gate = self.center_gate(model);
+        let votes: Vec<RefVote> = votes
+            .into_iter()
+            .filter(|v| (v.pose * model.center - proposal.center.position).norm() < gate)
+            .collect();
         cluster_poses(votes, self.cluster_rotation_deg, self.cluster_translation * model.diameter)
             .into_iter()
             .take(self.max_hypotheses)

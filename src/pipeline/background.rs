@@ -87,7 +87,8 @@ pub fn remove_support_planes(
         for _ in 0..params.iterations {
             let i = alive[rng.random_range(0..alive.len())];
             let pl = Plane { normal: normals[i], offset: -normals[i].dot(&points[i].coords) };
-            let count = alive.iter().filter(|&&j| is_inlier(&pl, j)).count();
+            // Scoring on every 4th point ranks hypotheses as well and is 4x cheaper.
+            let count = alive.iter().step_by(4).filter(|&&j| is_inlier(&pl, j)).count() * 4;
             if best.as_ref().is_none_or(|b| count > b.0) {
                 best = Some((count, pl));
             }

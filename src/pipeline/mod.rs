@@ -113,7 +113,7 @@ impl Pipeline {
         let hyps: Vec<Vec<_>> =
             proposals.par_iter().map(|p| self.matcher.match_proposal(&scene, p, model)).collect();
         let t3 = Instant::now();
-        let instances = self.refine_and_select(&scene, model, hyps.into_iter().flatten().collect(), opts);
+        let instances = self.refine_and_select(&scene, model, hyps, opts);
         let t4 = Instant::now();
         let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
         Ok(Registration {
@@ -129,12 +129,13 @@ impl Pipeline {
         })
     }
 
-    /// ICP, verification and confidence for every hypothesis, then duplicate suppression.
+    /// ICP, verification and confidence for every hypothesis; the best of each proposal (one
+    /// proposal holds one instance), then duplicate suppression across proposals.
     fn refine_and_select(
         &self,
         scene: &SceneData,
         model: &PreparedModel,
-        hyps: Vec<crate::matching::Hypothesis>,
+        per_proposal: Vec<Vec<crate::matching::Hypothesis>>,
         opts: &RegisterOptions,
     ) -> Vec<Instance> {
         let voxel = model.voxel as f32;
@@ -143,9 +144,14 @@ impl Pipeline {
         let target =
             IcpTarget { points: &scene.fine.points, normals: &scene.fine.normals, index: &scene.fine.index };
         let vparams = VerifyParams::for_voxel(voxel);
-        let cands: Vec<Candidate<Instance>> = hyps
+        let hyps: Vec<(usize, crate::matching::Hypothesis)> = per_proposal
+            .into_iter()
+            .enumerate()
+            .flat_map(|(k, hs)| hs.into_iter().map(move |h| (k, h)))
+            .collect();
+        let scored: Vec<(usize, Candidate<Instance>)> = hyps
             .par_iter()
-            .map(|h| {
+            .map(|(k, h)| {
                 let refined = refine(samples, normals, &target, h.pose, voxel);
                 let (support, cells) = verify(samples, normals, &refined.pose, &scene.range, &vparams);
                 let conf = confidence(&support, &vparams);
@@ -157,10 +163,20 @@ impl Pipeline {
                     inlier_ratio: support.consistency(),
                     support,
                 };
-                Candidate { center, confidence: conf, cells, payload: inst }
+                (*k, Candidate { center, confidence: conf, cells, payload: inst })
             })
-            .filter(|c| c.confidence >= opts.min_confidence)
             .collect();
+        let mut best: Vec<Option<Candidate<Instance>>> = Vec::new();
+        for (k, c) in scored {
+            if best.len() <= k {
+                best.resize_with(k + 1, || None);
+            }
+            if best[k].as_ref().is_none_or(|b| c.confidence > b.confidence) {
+                best[k] = Some(c);
+            }
+        }
+        let cands: Vec<Candidate<Instance>> =
+            best.into_iter().flatten().filter(|c| c.confidence >= opts.min_confidence).collect();
         let dup_distance = (0.5 * model.min_extent()).clamp(2.0 * model.voxel, 0.3 * model.diameter);
         suppress_duplicates(cands, dup_distance, 0.5)
             .into_iter()

@@ -9,11 +9,19 @@ use crate::geometry::Pose;
 use crate::geometry::icp::{IcpParams, IcpResult, IcpTarget, icp_point_to_plane};
 use crate::geometry::transform::{rotate_vectors, transform_points};
 
-/// Camera-facing samples of the model at `pose` (camera at the origin).
-pub fn facing_samples(samples: &[Point3<f32>], normals: &[Vector3<f32>], pose: &Pose) -> Vec<Point3<f32>> {
+/// Camera-facing samples of the model at `pose` (camera at the origin), evenly thinned to at
+/// most `max` points: a few hundred well-spread points pin a rigid pose as well as thousands.
+pub fn facing_samples(
+    samples: &[Point3<f32>],
+    normals: &[Vector3<f32>],
+    pose: &Pose,
+    max: usize,
+) -> Vec<Point3<f32>> {
     let pts = transform_points(pose, samples);
     let ns = rotate_vectors(pose, normals);
-    (0..samples.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0).map(|i| samples[i]).collect()
+    let facing: Vec<usize> = (0..samples.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0).collect();
+    let stride = facing.len().div_ceil(max.max(1)).max(1);
+    facing.into_iter().step_by(stride).map(|i| samples[i]).collect()
 }
 
 /// Coarse-to-fine ICP: a wide capture range first, then a tight one; the visible set is chosen
@@ -27,8 +35,8 @@ pub fn refine(
 ) -> IcpResult {
     let coarse = IcpParams { max_iterations: 15, max_distance: 4.0 * voxel, ..IcpParams::for_voxel(voxel) };
     let fine = IcpParams { max_iterations: 15, max_distance: 1.5 * voxel, ..IcpParams::for_voxel(voxel) };
-    let src = facing_samples(samples, normals, &init);
+    let src = facing_samples(samples, normals, &init, 400);
     let first = icp_point_to_plane(&src, target, init, &coarse);
-    let src = facing_samples(samples, normals, &first.pose);
+    let src = facing_samples(samples, normals, &first.pose, 800);
     icp_point_to_plane(&src, target, first.pose, &fine)
 }

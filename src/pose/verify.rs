@@ -26,9 +26,11 @@ pub struct Support {
 }
 
 impl Support {
-    /// Share of the observable samples (supported + violating) that the scan supports.
+    /// Share of the observable samples that the scan supports. A ray without a return counts
+    /// against the pose like a seen-through one: in a scan of a bin or a table nothing-there
+    /// is what no return means, and poses hanging over the edge of the scan are wrong.
     pub fn consistency(&self) -> f64 {
-        let seen = self.supported + self.violating;
+        let seen = self.supported + self.violating + self.unknown;
         if seen == 0 { 0.0 } else { self.supported as f64 / seen as f64 }
     }
 
