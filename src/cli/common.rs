@@ -33,6 +33,9 @@ pub struct RegisterArgs {
     /// Keep the large support planes (bin floor, walls) instead of removing them.
     #[arg(long)]
     pub keep_planes: bool,
+    /// Focus-and-match rounds (later rounds work on the points not yet explained).
+    #[arg(long, default_value_t = RegisterOptions::default().rounds)]
+    pub rounds: usize,
     /// Proposal ball radius in model radii.
     #[arg(long, default_value_t = ProposalParams::default().radius_factor)]
     pub proposal_radius: f64,
@@ -45,6 +48,7 @@ impl RegisterArgs {
             min_confidence: self.min_confidence,
             remove_planes: !self.keep_planes,
             proposals: ProposalParams { radius_factor: self.proposal_radius, ..ProposalParams::default() },
+            rounds: self.rounds,
         }
     }
 }

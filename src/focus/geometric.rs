@@ -26,6 +26,8 @@ pub struct PpfFocuser {
     pub min_votes: usize,
     /// At most this many centers.
     pub max_centers: usize,
+    /// Pose-voting settings (alpha resolution, peaks per reference).
+    pub vote: VoteParams,
 }
 
 impl Default for PpfFocuser {
@@ -36,6 +38,7 @@ impl Default for PpfFocuser {
             min_relative_score: 0.05,
             min_votes: 3,
             max_centers: 64,
+            vote: VoteParams::default(),
         }
     }
 }
@@ -69,7 +72,7 @@ impl Focuser for PpfFocuser {
                 diameter: model.diameter as f32,
             },
             &refs,
-            &VoteParams::default(),
+            &self.vote,
         );
         let centers: Vec<Point3<f32>> = votes.iter().map(|v| (v.pose * model.center).cast::<f32>()).collect();
         let weights: Vec<f64> = votes.iter().map(|v| v.votes as f64).collect();

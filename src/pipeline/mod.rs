@@ -37,6 +37,8 @@ pub struct RegisterOptions {
     /// Remove large support planes (bin floor and walls) before focusing.
     pub remove_planes: bool,
     pub proposals: ProposalParams,
+    /// Focus-and-match rounds; each later round works on the points not yet explained.
+    pub rounds: usize,
 }
 
 impl Default for RegisterOptions {
@@ -46,6 +48,7 @@ impl Default for RegisterOptions {
             min_confidence: 0.3,
             remove_planes: true,
             proposals: ProposalParams::default(),
+            rounds: 2,
         }
     }
 }
@@ -98,6 +101,10 @@ impl Pipeline {
     }
 
     /// Registers `model` in `scan` (camera frame, camera at the origin).
+    ///
+    /// Runs up to `opts.rounds` rounds: after each, the scene points explained by the
+    /// instances found so far are taken out and focusing runs again on the rest, so parts
+    /// hidden behind better-visible neighbours get votes of their own.
     pub fn register(
         &self,
         scan: &PointCloud,
@@ -105,39 +112,58 @@ impl Pipeline {
         opts: &RegisterOptions,
     ) -> Result<Registration, PipelineError> {
         let t0 = Instant::now();
-        let scene = prepare_scene(scan, model, opts.remove_planes)?;
-        let t1 = Instant::now();
-        let centers = self.focuser.focus(&scene, model);
-        let proposals = make_proposals(&scene, model, &centers, &opts.proposals);
-        let t2 = Instant::now();
-        let hyps: Vec<Vec<_>> =
-            proposals.par_iter().map(|p| self.matcher.match_proposal(&scene, p, model)).collect();
-        let t3 = Instant::now();
-        let instances = self.refine_and_select(&scene, model, hyps, opts);
-        let t4 = Instant::now();
-        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-        Ok(Registration {
-            instances,
-            centers,
-            timing: Timing {
-                preprocess: ms(t0, t1),
-                focus: ms(t1, t2),
-                matching: ms(t2, t3),
-                refine: ms(t3, t4),
-                total: ms(t0, t4),
-            },
-        })
+        let full = prepare_scene(scan, model, opts.remove_planes)?;
+        let mut timing = Timing { preprocess: ms_since(t0), ..Timing::default() };
+        let dup_distance = (0.5 * model.min_extent()).clamp(2.0 * model.voxel, 0.3 * model.diameter);
+        let mut kept: Vec<Candidate<Instance>> = Vec::new();
+        let mut all_centers = Vec::new();
+        let mut remaining: Option<SceneData> = None;
+        for round in 0..opts.rounds.max(1) {
+            let scene = remaining.as_ref().unwrap_or(&full);
+            let t = Instant::now();
+            let centers: Vec<Center> = self
+                .focuser
+                .focus(scene, model)
+                .into_iter()
+                .filter(|c| kept.iter().all(|k| (k.center - c.position).norm() >= dup_distance))
+                .collect();
+            let proposals = make_proposals(scene, model, &centers, &opts.proposals);
+            all_centers.extend(centers);
+            timing.focus += ms_since(t);
+            if proposals.is_empty() {
+                break;
+            }
+            let t = Instant::now();
+            let hyps: Vec<Vec<_>> =
+                proposals.par_iter().map(|p| self.matcher.match_proposal(scene, p, model)).collect();
+            timing.matching += ms_since(t);
+            let t = Instant::now();
+            let before = kept.len();
+            let mut pool = std::mem::take(&mut kept);
+            pool.extend(self.verify_proposals(scene, model, hyps, opts));
+            kept = suppress_duplicates(pool, dup_distance, 0.25);
+            timing.refine += ms_since(t);
+            if round + 1 == opts.rounds || kept.len() == before {
+                break;
+            }
+            let t = Instant::now();
+            remaining = Some(full.without(&explained_by(&kept, model), 2.0 * model.voxel as f32));
+            timing.preprocess += ms_since(t);
+        }
+        let instances = kept.into_iter().take(opts.max_instances).map(|c| c.payload).collect();
+        timing.total = ms_since(t0);
+        Ok(Registration { instances, centers: all_centers, timing })
     }
 
     /// ICP, verification and confidence for every hypothesis; the best of each proposal (one
-    /// proposal holds one instance), then duplicate suppression across proposals.
-    fn refine_and_select(
+    /// proposal holds one instance) if it reaches the minimum confidence.
+    fn verify_proposals(
         &self,
         scene: &SceneData,
         model: &PreparedModel,
         per_proposal: Vec<Vec<crate::matching::Hypothesis>>,
         opts: &RegisterOptions,
-    ) -> Vec<Instance> {
+    ) -> Vec<Candidate<Instance>> {
         let voxel = model.voxel as f32;
         let samples = &model.samples.points;
         let normals = model.samples.normals.as_deref().unwrap_or_default();
@@ -175,13 +201,19 @@ impl Pipeline {
                 best[k] = Some(c);
             }
         }
-        let cands: Vec<Candidate<Instance>> =
-            best.into_iter().flatten().filter(|c| c.confidence >= opts.min_confidence).collect();
-        let dup_distance = (0.5 * model.min_extent()).clamp(2.0 * model.voxel, 0.3 * model.diameter);
-        suppress_duplicates(cands, dup_distance, 0.5)
-            .into_iter()
-            .take(opts.max_instances)
-            .map(|c| c.payload)
-            .collect()
+        best.into_iter().flatten().filter(|c| c.confidence >= opts.min_confidence).collect()
     }
+}
+
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// An index over the model samples of every found instance, placed by its pose.
+fn explained_by(found: &[Candidate<Instance>], model: &PreparedModel) -> crate::geometry::KdIndex {
+    let pts: Vec<Point3<f32>> = found
+        .iter()
+        .flat_map(|c| crate::geometry::transform::transform_points(&c.payload.pose, &model.samples.points))
+        .collect();
+    crate::geometry::KdIndex::new(&pts)
 }

@@ -2,6 +2,8 @@
 //! normals, support planes removed, a coarser copy at the pair-feature step, and the range
 //! image used by verification.
 
+use std::sync::Arc;
+
 use nalgebra::{Point3, Vector3};
 
 use super::background::{Plane, PlaneRemoval, remove_support_planes};
@@ -9,7 +11,7 @@ use super::error::PipelineError;
 use crate::cloud::PointCloud;
 use crate::geometry::KdIndex;
 use crate::geometry::normals::{NormalParams, estimate_normals};
-use crate::geometry::voxel::voxel_downsample;
+use crate::geometry::voxel::{voxel_downsample, voxel_grid_indexed};
 use crate::model::PreparedModel;
 use crate::pose::range_image::RangeImage;
 
@@ -51,7 +53,27 @@ pub struct SceneData {
     /// The same at the pair-feature step.
     pub coarse: OrientedCloud,
     pub planes: Vec<Plane>,
-    pub range: RangeImage,
+    /// Shared: the scan itself never changes between rounds.
+    pub range: Arc<RangeImage>,
+}
+
+impl SceneData {
+    /// The scene without the points lying within `radius` of `explained` (posed samples of
+    /// instances already found), for another round of focusing on what is left.
+    pub fn without(&self, explained: &KdIndex, radius: f32) -> SceneData {
+        let keep = |c: &OrientedCloud| -> Vec<usize> {
+            (0..c.len())
+                .filter(|&i| explained.nearest(&c.points[i]).is_none_or(|n| n.distance > radius))
+                .collect()
+        };
+        SceneData {
+            num_input_points: self.num_input_points,
+            fine: self.fine.subset(&keep(&self.fine)),
+            coarse: self.coarse.subset(&keep(&self.coarse)),
+            planes: self.planes.clone(),
+            range: Arc::clone(&self.range),
+        }
+    }
 }
 
 /// Smallest scene worth registering against (after resampling).
@@ -74,10 +96,9 @@ pub fn prepare_scene(
         return Err(PipelineError::NothingInFront);
     }
     let voxel = model.voxel as f32;
-    let range = RangeImage::from_points(&scan.points);
-    let grid = voxel_downsample(&PointCloud::new(scan.points.clone()), voxel as f64);
-    if grid.len() < MIN_POINTS {
-        return Err(PipelineError::TooFewPoints { got: grid.len(), min: MIN_POINTS });
+    let grid = voxel_grid_indexed(&scan.points, voxel as f64);
+    if grid.points.len() < MIN_POINTS {
+        return Err(PipelineError::TooFewPoints { got: grid.points.len(), min: MIN_POINTS });
     }
     let index = KdIndex::new(&grid.points);
     let normals = estimate_normals(
@@ -91,9 +112,11 @@ pub fn prepare_scene(
     let (keep, planes) = if remove_planes {
         remove_support_planes(&grid.points, &normals, &PlaneRemoval::for_model(voxel, model.diameter as f32))
     } else {
-        (vec![true; grid.len()], Vec::new())
+        (vec![true; grid.points.len()], Vec::new())
     };
-    let kept: Vec<usize> = (0..grid.len()).filter(|&i| keep[i]).collect();
+    // A scan point is background exactly when its voxel was removed with a plane.
+    let range = RangeImage::from_points(&scan.points, |i| !keep[grid.cell_of[i] as usize]);
+    let kept: Vec<usize> = (0..grid.points.len()).filter(|&i| keep[i]).collect();
     let fine_points: Vec<Point3<f32>> = kept.iter().map(|&i| grid.points[i]).collect();
     let fine_normals: Vec<Vector3<f32>> = kept.iter().map(|&i| normals[i]).collect();
     let step = model.params.ppf_step_voxels as f64 * model.voxel;
@@ -104,6 +127,6 @@ pub fn prepare_scene(
         fine: OrientedCloud::new(fine_points, fine_normals),
         coarse: OrientedCloud::new(coarse.points, coarse_normals),
         planes,
-        range,
+        range: Arc::new(range),
     })
 }

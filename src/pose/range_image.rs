@@ -11,26 +11,43 @@ use rustc_hash::FxHashMap;
 
 use crate::geometry::KdIndex;
 
+/// What a cell saw: the nearest depth and whether that return is background (a removed
+/// support plane), which must not count as support for a part.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Return {
+    pub depth: f32,
+    pub background: bool,
+}
+
 /// Depth per angular cell; cells without a return are absent.
 #[derive(Debug, Clone)]
 pub struct RangeImage {
     /// Angular cell size (radians, in normalised image coordinates).
     pub pitch: f64,
-    depth: FxHashMap<(i32, i32), f32>,
+    cells: FxHashMap<(i32, i32), Return>,
 }
 
 impl RangeImage {
-    /// Builds the image from scan points (those with z <= 0 are behind the camera and skipped).
-    pub fn from_points(points: &[Point3<f32>]) -> Self {
+    /// Builds the image from scan points (those with z <= 0 are behind the camera and skipped);
+    /// `background(i)` tells whether point `i` belongs to the background.
+    pub fn from_points(points: &[Point3<f32>], background: impl Fn(usize) -> bool) -> Self {
         let pitch = estimate_pitch(points);
-        let mut depth: FxHashMap<(i32, i32), f32> = FxHashMap::default();
-        depth.reserve(points.len());
-        for p in points {
+        let mut cells: FxHashMap<(i32, i32), Return> = FxHashMap::default();
+        cells.reserve(points.len());
+        for (i, p) in points.iter().enumerate() {
             if let Some(c) = cell_of(p, pitch) {
-                depth.entry(c).and_modify(|z| *z = z.min(p.z)).or_insert(p.z);
+                let r = Return { depth: p.z, background: background(i) };
+                cells
+                    .entry(c)
+                    .and_modify(|old| {
+                        if p.z < old.depth {
+                            *old = r
+                        }
+                    })
+                    .or_insert(r);
             }
         }
-        Self { pitch, depth }
+        Self { pitch, cells }
     }
 
     /// Cell of a point, `None` behind the camera.
@@ -38,25 +55,30 @@ impl RangeImage {
         cell_of(p, self.pitch)
     }
 
-    /// Depth seen in the cell of `p`, falling back to the nearest of its 4-neighbours (a scan's
+    /// The return in the cell of `p`, falling back to the nearest of its 4-neighbours (a scan's
     /// pitch is estimated, so a return can land one cell over).
-    pub fn depth_at(&self, p: &Point3<f32>) -> Option<f32> {
+    pub fn return_at(&self, p: &Point3<f32>) -> Option<Return> {
         let c = self.cell(p)?;
-        if let Some(&z) = self.depth.get(&c) {
-            return Some(z);
+        if let Some(&r) = self.cells.get(&c) {
+            return Some(r);
         }
         [(1, 0), (-1, 0), (0, 1), (0, -1)]
             .iter()
-            .filter_map(|d| self.depth.get(&(c.0 + d.0, c.1 + d.1)).copied())
-            .min_by(f32::total_cmp)
+            .filter_map(|d| self.cells.get(&(c.0 + d.0, c.1 + d.1)).copied())
+            .min_by(|a, b| a.depth.total_cmp(&b.depth))
+    }
+
+    /// Depth seen along the ray of `p` (see [`Self::return_at`]).
+    pub fn depth_at(&self, p: &Point3<f32>) -> Option<f32> {
+        self.return_at(p).map(|r| r.depth)
     }
 
     pub fn len(&self) -> usize {
-        self.depth.len()
+        self.cells.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.depth.is_empty()
+        self.cells.is_empty()
     }
 }
 
@@ -110,7 +132,7 @@ mod tests {
     #[test]
     fn recovers_pitch_and_depth() {
         let pts = plane_scan(600.0, 0.5, 80, 60);
-        let img = RangeImage::from_points(&pts);
+        let img = RangeImage::from_points(&pts, |_| false);
         assert!((img.pitch - 1.0 / 600.0).abs() < 1e-6, "{}", img.pitch);
         assert!(img.len() >= 80 * 60 * 9 / 10);
         // A point in front of the plane on some ray sees the plane's depth.

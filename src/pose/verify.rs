@@ -22,6 +22,7 @@ pub struct Support {
     pub supported: usize,
     pub violating: usize,
     pub occluded: usize,
+    /// No return on the ray, or only a background (support plane) return at the sample's depth.
     pub unknown: usize,
 }
 
@@ -90,11 +91,14 @@ pub fn verify(
             continue; // hidden by the model itself
         }
         s.visible += 1;
-        match scan.depth_at(p) {
+        match scan.return_at(p) {
             None => s.unknown += 1,
-            Some(z) => {
-                let d = z - p.z;
-                if d.abs() <= params.tolerance {
+            Some(r) => {
+                let d = r.depth - p.z;
+                if d.abs() <= params.tolerance && r.background {
+                    // The floor or a wall is where the part's surface would be: not a part.
+                    s.unknown += 1;
+                } else if d.abs() <= params.tolerance {
                     s.supported += 1;
                     if let Some(c) = scan.cell(p) {
                         cells.push(c);
