@@ -45,7 +45,7 @@ impl Default for RegisterOptions {
     fn default() -> Self {
         Self {
             max_instances: 64,
-            min_confidence: 0.3,
+            min_confidence: 0.6,
             remove_planes: true,
             proposals: ProposalParams::default(),
             rounds: 2,

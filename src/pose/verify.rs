@@ -54,7 +54,7 @@ pub struct VerifyParams {
 
 impl VerifyParams {
     pub fn for_voxel(voxel: f32) -> Self {
-        Self { tolerance: 2.0 * voxel, full_coverage: 0.4, sample_spacing: voxel }
+        Self { tolerance: 2.0 * voxel, full_coverage: 0.25, sample_spacing: voxel }
     }
 }
 
