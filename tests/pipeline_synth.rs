@@ -1,0 +1,82 @@
+//! End to end through the CLI, as CI can run it without any external data: `focusreg synth`
+//! makes bin scenes of a procedural part, `focusreg bench` registers them with the geometric
+//! pipeline and scores the predictions against the simulator's ground truth.
+//!
+//! The floors are well below what the pipeline reaches on these seeds (MF ~0.97), so they
+//! catch regressions, not noise.
+
+use std::path::Path;
+use std::process::Command;
+
+fn focusreg(args: &[&str]) {
+    let out = Command::new(env!("CARGO_BIN_EXE_focusreg"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run focusreg");
+    assert!(
+        out.status.success(),
+        "focusreg {args:?} failed: {}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Synthesises `scenes` scenes of `part`, benches them, returns the summary JSON.
+fn synth_and_bench(dir: &Path, part: &str, seed: u64) -> serde_json::Value {
+    let set = dir.join(part);
+    let pred = dir.join(format!("{part}-pred"));
+    let summary = dir.join(format!("{part}.json"));
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    focusreg(&[
+        "synth",
+        "--mesh",
+        &format!("builtin:{part}"),
+        "--scenes",
+        "3",
+        "--n-min",
+        "6",
+        "--n-max",
+        "12",
+        "--seed",
+        &seed.to_string(),
+        "--out",
+        &s(&set),
+    ]);
+    focusreg(&["bench", "--set", &s(&set), "--pred-out", &s(&pred), "--json", &s(&summary)]);
+    // Every scene got a prediction file in the documented format.
+    for e in std::fs::read_dir(set.join("scenes")).unwrap() {
+        let name = e.unwrap().file_name().into_string().unwrap();
+        let p: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(pred.join(format!("{name}.json"))).unwrap()).unwrap();
+        for inst in p["instances"].as_array().unwrap() {
+            assert_eq!(inst["pose"].as_array().unwrap().len(), 16);
+            let c = inst["confidence"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&c));
+            assert_eq!(inst["center"].as_array().unwrap().len(), 3);
+            assert!(inst["inlier_ratio"].as_f64().is_some());
+        }
+        for stage in ["preprocess", "focus", "match", "refine", "total"] {
+            assert!(p["timing_ms"][stage].as_f64().is_some(), "timing_ms.{stage} missing");
+        }
+    }
+    serde_json::from_slice(&std::fs::read(&summary).unwrap()).unwrap()
+}
+
+#[test]
+fn geometric_pipeline_finds_the_parts_in_synthetic_bins() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (part, seed) in [("nut", 7), ("tee", 7), ("screw", 11)] {
+        let summary = synth_and_bench(tmp.path(), part, seed);
+        let (mr, mp, mf) = (
+            summary["eval"]["MR"].as_f64().unwrap(),
+            summary["eval"]["MP"].as_f64().unwrap(),
+            summary["eval"]["MF"].as_f64().unwrap(),
+        );
+        eprintln!("{part}: MR {mr:.3} MP {mp:.3} MF {mf:.3}");
+        assert!(mf >= 0.85, "{part}: MF {mf:.3} below the floor (MR {mr:.3}, MP {mp:.3})");
+        assert!(mp >= 0.85, "{part}: MP {mp:.3} below the floor");
+        let center_recall = summary["centers"]["MR"].as_f64().unwrap();
+        assert!(center_recall >= 0.8, "{part}: focusing center recall {center_recall:.3}");
+    }
+}
