@@ -9,6 +9,7 @@ pub mod error;
 pub mod output;
 pub mod scene;
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::Point3;
@@ -17,7 +18,7 @@ use rayon::prelude::*;
 pub use self::error::PipelineError;
 use self::scene::{SceneData, prepare_scene};
 use crate::cloud::PointCloud;
-use crate::focus::proposal::{ProposalParams, make_proposals};
+use crate::focus::proposal::{Proposal, ProposalParams, make_proposals};
 use crate::focus::{Center, Focuser};
 use crate::geometry::Pose;
 use crate::geometry::icp::IcpTarget;
@@ -69,6 +70,8 @@ pub struct Instance {
 /// Wall time per stage, milliseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Timing {
+    /// Waiting in the service's queues (0 when run locally).
+    pub queue: f64,
     pub preprocess: f64,
     pub focus: f64,
     pub matching: f64,
@@ -85,10 +88,47 @@ pub struct Registration {
     pub timing: Timing,
 }
 
-/// A focusing stage and a matching stage.
+/// A focusing stage and a matching stage, and the work each does on one item. Who runs the
+/// items (this thread and rayon, or the service's batching queues) is a [`StageRunner`].
 pub struct Pipeline {
     pub focuser: Box<dyn Focuser>,
     pub matcher: Box<dyn Matcher>,
+}
+
+/// One focusing work item: a (possibly reduced) scene and the model.
+#[derive(Clone)]
+pub struct FocusJob {
+    pub scene: Arc<SceneData>,
+    pub model: Arc<PreparedModel>,
+}
+
+/// One matching work item: a proposal of a scene.
+#[derive(Clone)]
+pub struct MatchJob {
+    pub scene: Arc<SceneData>,
+    pub model: Arc<PreparedModel>,
+    pub proposal: Proposal,
+    pub min_confidence: f64,
+}
+
+/// Runs work items; the orchestration in [`register_staged`] does not care where.
+pub trait StageRunner: Sync {
+    /// Centers of one focusing job.
+    fn focus(&self, job: FocusJob) -> impl Future<Output = Result<Vec<Center>, PipelineError>> + Send;
+    /// The outcome of each matching job, in job order.
+    fn match_proposals(
+        &self,
+        jobs: Vec<MatchJob>,
+    ) -> impl Future<Output = Result<Vec<MatchOutcome>, PipelineError>> + Send;
+}
+
+/// What one matching job produced, and how its time split between pose search and refinement.
+#[derive(Debug, Clone)]
+pub struct MatchOutcome {
+    /// The verified instance, `None` when no hypothesis reached the minimum confidence.
+    pub found: Option<Candidate<Instance>>,
+    pub match_ms: f64,
+    pub refine_ms: f64,
 }
 
 impl Pipeline {
@@ -100,11 +140,8 @@ impl Pipeline {
         }
     }
 
-    /// Registers `model` in `scan` (camera frame, camera at the origin).
-    ///
-    /// Runs up to `opts.rounds` rounds: after each, the scene points explained by the
-    /// instances found so far are taken out and focusing runs again on the rest, so parts
-    /// hidden behind better-visible neighbours get votes of their own.
+    /// Registers `model` in `scan` (camera frame, camera at the origin) on this thread, with
+    /// rayon parallelism inside the stages.
     pub fn register(
         &self,
         scan: &PointCloud,
@@ -112,72 +149,38 @@ impl Pipeline {
         opts: &RegisterOptions,
     ) -> Result<Registration, PipelineError> {
         let t0 = Instant::now();
-        let full = prepare_scene(scan, model, opts.remove_planes)?;
-        let mut timing = Timing { preprocess: ms_since(t0), ..Timing::default() };
-        let dup_distance = (0.5 * model.min_extent()).clamp(2.0 * model.voxel, 0.3 * model.diameter);
-        let mut kept: Vec<Candidate<Instance>> = Vec::new();
-        let mut all_centers = Vec::new();
-        let mut remaining: Option<SceneData> = None;
-        for round in 0..opts.rounds.max(1) {
-            let scene = remaining.as_ref().unwrap_or(&full);
-            let t = Instant::now();
-            let centers: Vec<Center> = self
-                .focuser
-                .focus(scene, model)
-                .into_iter()
-                .filter(|c| kept.iter().all(|k| (k.center - c.position).norm() >= dup_distance))
-                .collect();
-            let proposals = make_proposals(scene, model, &centers, &opts.proposals);
-            all_centers.extend(centers);
-            timing.focus += ms_since(t);
-            if proposals.is_empty() {
-                break;
-            }
-            let t = Instant::now();
-            let hyps: Vec<Vec<_>> =
-                proposals.par_iter().map(|p| self.matcher.match_proposal(scene, p, model)).collect();
-            timing.matching += ms_since(t);
-            let t = Instant::now();
-            let before = kept.len();
-            let mut pool = std::mem::take(&mut kept);
-            pool.extend(self.verify_proposals(scene, model, hyps, opts));
-            kept = suppress_duplicates(pool, dup_distance, 0.25);
-            timing.refine += ms_since(t);
-            if round + 1 == opts.rounds || kept.len() == before {
-                break;
-            }
-            let t = Instant::now();
-            remaining = Some(full.without(&explained_by(&kept, model), 2.0 * model.voxel as f32));
-            timing.preprocess += ms_since(t);
-        }
-        let instances = kept.into_iter().take(opts.max_instances).map(|c| c.payload).collect();
-        timing.total = ms_since(t0);
-        Ok(Registration { instances, centers: all_centers, timing })
+        let scene = Arc::new(prepare_scene(scan, model, opts.remove_planes)?);
+        let preprocess = ms_since(t0);
+        let model = Arc::new(model.clone());
+        let mut r = futures::executor::block_on(register_staged(&LocalRunner(self), scene, model, opts))?;
+        r.timing.preprocess += preprocess;
+        r.timing.total += preprocess;
+        Ok(r)
     }
 
-    /// ICP, verification and confidence for every hypothesis; the best of each proposal (one
-    /// proposal holds one instance) if it reaches the minimum confidence.
-    fn verify_proposals(
-        &self,
-        scene: &SceneData,
-        model: &PreparedModel,
-        per_proposal: Vec<Vec<crate::matching::Hypothesis>>,
-        opts: &RegisterOptions,
-    ) -> Vec<Candidate<Instance>> {
+    /// The focusing work of one job.
+    pub fn focus_job(&self, job: &FocusJob) -> Vec<Center> {
+        self.focuser.focus(&job.scene, &job.model)
+    }
+
+    /// The matching work of one proposal: hypotheses from the matcher, each refined by ICP and
+    /// verified against the scan; the best one (one proposal holds one instance) if it reaches
+    /// the minimum confidence.
+    pub fn match_job(&self, job: &MatchJob) -> MatchOutcome {
+        let t = Instant::now();
+        let (scene, model) = (&*job.scene, &*job.model);
         let voxel = model.voxel as f32;
         let samples = &model.samples.points;
         let normals = model.samples.normals.as_deref().unwrap_or_default();
         let target =
             IcpTarget { points: &scene.fine.points, normals: &scene.fine.normals, index: &scene.fine.index };
         let vparams = VerifyParams::for_voxel(voxel);
-        let hyps: Vec<(usize, crate::matching::Hypothesis)> = per_proposal
-            .into_iter()
-            .enumerate()
-            .flat_map(|(k, hs)| hs.into_iter().map(move |h| (k, h)))
-            .collect();
-        let scored: Vec<(usize, Candidate<Instance>)> = hyps
-            .par_iter()
-            .map(|(k, h)| {
+        let hyps = self.matcher.match_proposal(scene, &job.proposal, model);
+        let match_ms = ms_since(t);
+        let t = Instant::now();
+        let found = hyps
+            .iter()
+            .map(|h| {
                 let refined = refine(samples, normals, &target, h.pose, voxel);
                 let (support, cells) = verify(samples, normals, &refined.pose, &scene.range, &vparams);
                 let conf = confidence(&support, &vparams);
@@ -189,20 +192,97 @@ impl Pipeline {
                     inlier_ratio: support.consistency(),
                     support,
                 };
-                (*k, Candidate { center, confidence: conf, cells, payload: inst })
+                Candidate { center, confidence: conf, cells, payload: inst }
+            })
+            .max_by(|a, b| a.confidence.total_cmp(&b.confidence))
+            .filter(|c| c.confidence >= job.min_confidence);
+        MatchOutcome { found, match_ms, refine_ms: ms_since(t) }
+    }
+}
+
+/// Runs the stages here: each job list in parallel on rayon's pool.
+pub struct LocalRunner<'a>(pub &'a Pipeline);
+
+impl StageRunner for LocalRunner<'_> {
+    async fn focus(&self, job: FocusJob) -> Result<Vec<Center>, PipelineError> {
+        Ok(self.0.focus_job(&job))
+    }
+
+    async fn match_proposals(&self, jobs: Vec<MatchJob>) -> Result<Vec<MatchOutcome>, PipelineError> {
+        Ok(jobs.par_iter().map(|j| self.0.match_job(j)).collect())
+    }
+}
+
+/// Focus, match and de-duplicate on a prepared scene, for up to `opts.rounds` rounds: after
+/// each, the scene points explained by the instances found so far are taken out and focusing
+/// runs again on the rest, so parts hidden behind better-visible neighbours get votes of their
+/// own. `timing.preprocess` covers only the scene reductions between rounds.
+pub async fn register_staged<R: StageRunner>(
+    runner: &R,
+    full: Arc<SceneData>,
+    model: Arc<PreparedModel>,
+    opts: &RegisterOptions,
+) -> Result<Registration, PipelineError> {
+    let t0 = Instant::now();
+    let mut timing = Timing::default();
+    let dup_distance = duplicate_distance(&model);
+    let mut kept: Vec<Candidate<Instance>> = Vec::new();
+    let mut all_centers = Vec::new();
+    let mut scene = Arc::clone(&full);
+    for round in 0..opts.rounds.max(1) {
+        let t = Instant::now();
+        let centers: Vec<Center> = runner
+            .focus(FocusJob { scene: Arc::clone(&scene), model: Arc::clone(&model) })
+            .await?
+            .into_iter()
+            .filter(|c| kept.iter().all(|k| (k.center - c.position).norm() >= dup_distance))
+            .collect();
+        let proposals = make_proposals(&scene, &model, &centers, &opts.proposals);
+        all_centers.extend(centers);
+        timing.focus += ms_since(t);
+        if proposals.is_empty() {
+            break;
+        }
+        let t = Instant::now();
+        let jobs = proposals
+            .into_iter()
+            .map(|proposal| MatchJob {
+                scene: Arc::clone(&scene),
+                model: Arc::clone(&model),
+                proposal,
+                min_confidence: opts.min_confidence,
             })
             .collect();
-        let mut best: Vec<Option<Candidate<Instance>>> = Vec::new();
-        for (k, c) in scored {
-            if best.len() <= k {
-                best.resize_with(k + 1, || None);
-            }
-            if best[k].as_ref().is_none_or(|b| c.confidence > b.confidence) {
-                best[k] = Some(c);
-            }
+        let outcomes = runner.match_proposals(jobs).await?;
+        // Jobs run in parallel: split the stage's wall time by the work each part did.
+        let wall = ms_since(t);
+        let (m, r): (f64, f64) =
+            outcomes.iter().fold((0.0, 0.0), |a, o| (a.0 + o.match_ms, a.1 + o.refine_ms));
+        let refine_share = if m + r > 0.0 { r / (m + r) } else { 0.0 };
+        timing.matching += wall * (1.0 - refine_share);
+        timing.refine += wall * refine_share;
+        let t = Instant::now();
+        let before = kept.len();
+        let mut pool = std::mem::take(&mut kept);
+        pool.extend(outcomes.into_iter().filter_map(|o| o.found));
+        kept = suppress_duplicates(pool, dup_distance, 0.25);
+        timing.refine += ms_since(t);
+        if round + 1 == opts.rounds || kept.len() == before {
+            break;
         }
-        best.into_iter().flatten().filter(|c| c.confidence >= opts.min_confidence).collect()
+        let t = Instant::now();
+        scene = Arc::new(full.without(&explained_by(&kept, &model), 2.0 * model.voxel as f32));
+        timing.preprocess += ms_since(t);
     }
+    let instances = kept.into_iter().take(opts.max_instances).map(|c| c.payload).collect();
+    timing.total = ms_since(t0);
+    Ok(Registration { instances, centers: all_centers, timing })
+}
+
+/// Two poses whose centers are closer than this are one part: half the part's smallest extent,
+/// kept between two voxels and 0.3 diameters.
+pub fn duplicate_distance(model: &PreparedModel) -> f64 {
+    (0.5 * model.min_extent()).clamp(2.0 * model.voxel, 0.3 * model.diameter)
 }
 
 fn ms_since(t: Instant) -> f64 {

@@ -10,6 +10,7 @@ impl Timing {
     /// Stage name -> milliseconds, as written in `timing_ms`.
     pub fn as_map(&self) -> BTreeMap<String, f64> {
         [
+            ("queue", self.queue),
             ("preprocess", self.preprocess),
             ("focus", self.focus),
             ("match", self.matching),
