@@ -25,4 +25,5 @@ pub mod matching;
 pub mod model;
 pub mod pipeline;
 pub mod pose;
+pub mod service;
 pub mod synth;

@@ -19,8 +19,12 @@ pub enum Format {
 impl Format {
     /// The format a file name suggests (case-insensitive extension); `None` if it suggests none.
     pub fn from_path(path: &Path) -> Option<Format> {
-        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
-        match ext.as_str() {
+        Self::from_extension(path.extension()?.to_str()?)
+    }
+
+    /// The format an extension or format name (`stl`, `PLY`, ...) names, `None` for others.
+    pub fn from_extension(ext: &str) -> Option<Format> {
+        match ext.to_ascii_lowercase().as_str() {
             "ply" => Some(Format::Ply),
             "stl" => Some(Format::Stl),
             "obj" => Some(Format::Obj),

@@ -50,6 +50,18 @@ pub enum ModelError {
     BadVoxel(f64),
 }
 
+/// The voxel size for a model of this size, or why the size is unusable.
+fn check_size(size: &ModelSize, params: &PrepareParams) -> Result<f64, ModelError> {
+    if !(1e-3..=10.0).contains(&size.diameter) {
+        return Err(ModelError::ImplausibleSize { diameter_m: size.diameter });
+    }
+    let voxel = params.voxel.unwrap_or_else(|| size.default_voxel());
+    if !(voxel > 0.0 && voxel < size.diameter) {
+        return Err(ModelError::BadVoxel(voxel));
+    }
+    Ok(voxel)
+}
+
 /// The precomputed features of one CAD model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PreparedModel {
@@ -81,24 +93,71 @@ impl PreparedModel {
             return Err(ModelError::NoSurface);
         }
         let size = ModelSize::of_mesh(mesh);
-        if !(1e-3..=10.0).contains(&size.diameter) {
-            return Err(ModelError::ImplausibleSize { diameter_m: size.diameter });
-        }
-        let voxel = params.voxel.unwrap_or_else(|| size.default_voxel());
-        if !(voxel > 0.0 && voxel < size.diameter) {
-            return Err(ModelError::BadVoxel(voxel));
-        }
+        let voxel = check_size(&size, params)?;
         // Dense samples (about 30 per voxel cell of surface) reduced to one per cell give an
         // even cloud whatever the triangulation.
         let dense_n = ((30.0 * area / (voxel * voxel)) as usize).clamp(10_000, 2_000_000);
         let dense = sample_surface(mesh, dense_n, params.seed);
         let samples = voxel_downsample(&dense, voxel);
+        Ok(Self::from_samples(samples, size, voxel, params, mesh.vertices.len(), mesh.faces.len(), area))
+    }
+
+    /// Prepares a model given as a point cloud (a scan of the part, or CAD exported as points).
+    /// Missing normals are estimated and pointed away from the centroid, which is right for
+    /// the closed, roughly convex surfaces parts have.
+    pub fn prepare_cloud(cloud: &PointCloud, params: &PrepareParams) -> Result<Self, ModelError> {
+        if cloud.len() < 16 {
+            return Err(ModelError::NoSurface);
+        }
+        let (lo, hi) = crate::geometry::sampling::bounds(&cloud.points);
+        let diameter = crate::geometry::sampling::diameter(&cloud.points);
+        let pre = ModelSize { diameter, center: Point3::origin(), radius: 0.0, extents: (hi - lo).cast() };
+        let voxel = check_size(&pre, params)?;
+        let oriented = match &cloud.normals {
+            Some(_) => cloud.clone(),
+            None => {
+                let c = crate::geometry::sampling::centroid(&cloud.points).cast::<f32>();
+                let normals = crate::geometry::normals::estimate_normals_of(
+                    &cloud.points,
+                    crate::geometry::normals::NormalParams { k: 12, radius: None },
+                    c,
+                )
+                .normals
+                .into_iter()
+                // Estimated toward the centroid; parts are seen from outside.
+                .map(|n| -n)
+                .collect();
+                PointCloud::with_normals(cloud.points.clone(), normals)
+            }
+        };
+        let samples = voxel_downsample(&oriented, voxel);
+        let center = crate::geometry::sampling::centroid(&samples.points);
+        let size = ModelSize {
+            diameter,
+            center,
+            radius: crate::geometry::sampling::radius_about(&cloud.points, &center),
+            extents: pre.extents,
+        };
+        // Surface area estimate: one voxel face per sample.
+        let area = samples.len() as f64 * voxel * voxel;
+        Ok(Self::from_samples(samples, size, voxel, params, cloud.len(), 0, area))
+    }
+
+    fn from_samples(
+        samples: PointCloud,
+        size: ModelSize,
+        voxel: f64,
+        params: &PrepareParams,
+        num_vertices: usize,
+        num_faces: usize,
+        surface_area: f64,
+    ) -> Self {
         let step = params.ppf_step_voxels as f64 * voxel;
         let ppf_points = voxel_downsample(&samples, step);
         let quant = PpfQuantisation::new(step as f32, params.ppf_angle_bins, size.diameter as f32);
         let normals = ppf_points.normals.as_ref().expect("sampled clouds carry normals");
         let ppf = PpfTable::build(&ppf_points.points, normals, quant, params.ppf_bucket_cap);
-        Ok(Self {
+        Self {
             feature_version: FEATURE_VERSION,
             params: *params,
             diameter: size.diameter,
@@ -106,13 +165,13 @@ impl PreparedModel {
             radius: size.radius,
             extents: size.extents,
             voxel,
-            num_vertices: mesh.vertices.len(),
-            num_faces: mesh.faces.len(),
-            surface_area: area,
+            num_vertices,
+            num_faces,
+            surface_area,
             samples,
             ppf_points,
             ppf,
-        })
+        }
     }
 
     /// Smallest box extent: a bound on how close two instance centers can be.

@@ -95,11 +95,30 @@ pub struct Pipeline {
     pub matcher: Box<dyn Matcher>,
 }
 
-/// One focusing work item: a (possibly reduced) scene and the model.
+/// One focusing work item: a (possibly reduced) scene and the model. Centers within
+/// `exclude_radius` of an `exclude` point (instances already found) are dropped.
 #[derive(Clone)]
 pub struct FocusJob {
     pub scene: Arc<SceneData>,
     pub model: Arc<PreparedModel>,
+    pub exclude: Vec<Point3<f64>>,
+    pub exclude_radius: f64,
+    pub proposals: ProposalParams,
+}
+
+/// What focusing produced: the centers and the proposal cropped around each.
+#[derive(Debug, Clone, Default)]
+pub struct FocusOutput {
+    pub centers: Vec<Center>,
+    pub proposals: Vec<Proposal>,
+}
+
+/// One scene reduction between rounds: the full scene without what `found` explains.
+#[derive(Clone)]
+pub struct ReduceJob {
+    pub full: Arc<SceneData>,
+    pub model: Arc<PreparedModel>,
+    pub found: Vec<Pose>,
 }
 
 /// One matching work item: a proposal of a scene.
@@ -113,8 +132,10 @@ pub struct MatchJob {
 
 /// Runs work items; the orchestration in [`register_staged`] does not care where.
 pub trait StageRunner: Sync {
-    /// Centers of one focusing job.
-    fn focus(&self, job: FocusJob) -> impl Future<Output = Result<Vec<Center>, PipelineError>> + Send;
+    /// Centers and proposals of one focusing job.
+    fn focus(&self, job: FocusJob) -> impl Future<Output = Result<FocusOutput, PipelineError>> + Send;
+    /// The scene left for the next round.
+    fn reduce(&self, job: ReduceJob) -> impl Future<Output = Result<Arc<SceneData>, PipelineError>> + Send;
     /// The outcome of each matching job, in job order.
     fn match_proposals(
         &self,
@@ -158,9 +179,27 @@ impl Pipeline {
         Ok(r)
     }
 
-    /// The focusing work of one job.
-    pub fn focus_job(&self, job: &FocusJob) -> Vec<Center> {
-        self.focuser.focus(&job.scene, &job.model)
+    /// The focusing work of one job: centers, minus those of parts already found, and a
+    /// proposal around each.
+    pub fn focus_job(&self, job: &FocusJob) -> FocusOutput {
+        let centers: Vec<Center> = self
+            .focuser
+            .focus(&job.scene, &job.model)
+            .into_iter()
+            .filter(|c| job.exclude.iter().all(|e| (e - c.position).norm() >= job.exclude_radius))
+            .collect();
+        let proposals = make_proposals(&job.scene, &job.model, &centers, &job.proposals);
+        FocusOutput { centers, proposals }
+    }
+
+    /// The scene without the points explained by the instances found so far.
+    pub fn reduce_job(job: &ReduceJob) -> SceneData {
+        let pts: Vec<Point3<f32>> = job
+            .found
+            .iter()
+            .flat_map(|p| crate::geometry::transform::transform_points(p, &job.model.samples.points))
+            .collect();
+        job.full.without(&crate::geometry::KdIndex::new(&pts), 2.0 * job.model.voxel as f32)
     }
 
     /// The matching work of one proposal: hypotheses from the matcher, each refined by ICP and
@@ -204,8 +243,12 @@ impl Pipeline {
 pub struct LocalRunner<'a>(pub &'a Pipeline);
 
 impl StageRunner for LocalRunner<'_> {
-    async fn focus(&self, job: FocusJob) -> Result<Vec<Center>, PipelineError> {
+    async fn focus(&self, job: FocusJob) -> Result<FocusOutput, PipelineError> {
         Ok(self.0.focus_job(&job))
+    }
+
+    async fn reduce(&self, job: ReduceJob) -> Result<Arc<SceneData>, PipelineError> {
+        Ok(Arc::new(Pipeline::reduce_job(&job)))
     }
 
     async fn match_proposals(&self, jobs: Vec<MatchJob>) -> Result<Vec<MatchOutcome>, PipelineError> {
@@ -231,13 +274,15 @@ pub async fn register_staged<R: StageRunner>(
     let mut scene = Arc::clone(&full);
     for round in 0..opts.rounds.max(1) {
         let t = Instant::now();
-        let centers: Vec<Center> = runner
-            .focus(FocusJob { scene: Arc::clone(&scene), model: Arc::clone(&model) })
-            .await?
-            .into_iter()
-            .filter(|c| kept.iter().all(|k| (k.center - c.position).norm() >= dup_distance))
-            .collect();
-        let proposals = make_proposals(&scene, &model, &centers, &opts.proposals);
+        let FocusOutput { centers, proposals } = runner
+            .focus(FocusJob {
+                scene: Arc::clone(&scene),
+                model: Arc::clone(&model),
+                exclude: kept.iter().map(|k| k.center).collect(),
+                exclude_radius: dup_distance,
+                proposals: opts.proposals,
+            })
+            .await?;
         all_centers.extend(centers);
         timing.focus += ms_since(t);
         if proposals.is_empty() {
@@ -271,7 +316,9 @@ pub async fn register_staged<R: StageRunner>(
             break;
         }
         let t = Instant::now();
-        scene = Arc::new(full.without(&explained_by(&kept, &model), 2.0 * model.voxel as f32));
+        let found = kept.iter().map(|k| k.payload.pose).collect();
+        scene =
+            runner.reduce(ReduceJob { full: Arc::clone(&full), model: Arc::clone(&model), found }).await?;
         timing.preprocess += ms_since(t);
     }
     let instances = kept.into_iter().take(opts.max_instances).map(|c| c.payload).collect();
@@ -287,13 +334,4 @@ pub fn duplicate_distance(model: &PreparedModel) -> f64 {
 
 fn ms_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
-}
-
-/// An index over the model samples of every found instance, placed by its pose.
-fn explained_by(found: &[Candidate<Instance>], model: &PreparedModel) -> crate::geometry::KdIndex {
-    let pts: Vec<Point3<f32>> = found
-        .iter()
-        .flat_map(|c| crate::geometry::transform::transform_points(&c.payload.pose, &model.samples.points))
-        .collect();
-    crate::geometry::KdIndex::new(&pts)
 }

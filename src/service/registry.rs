@@ -1,0 +1,466 @@
+//! The model registry: which CAD models exist, which version of each is served, and their
+//! prepared features.
+//!
+//! An upload is validated, stored as a new *pending* version and returned at once; its
+//! features are computed in the background. Only when they are stored does the version become
+//! the served one, in one swap, so requests keep using the old version until then. Requests hold
+//! an `Arc` of the model they started with, so deleting or replacing a model under them is safe.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, RwLock};
+
+use super::error::ServiceError;
+use super::store::{ModelStore, StoreError, StoredState, VersionMeta, now_rfc3339};
+use crate::cloud::{Format, ReadOptions, Shape, read_bytes};
+use crate::model::store::{StoreError as DecodeError, decode, encode};
+use crate::model::{FEATURE_VERSION, PrepareParams, PreparedModel};
+
+/// Limits of what the registry accepts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RegistryLimits {
+    pub max_models: usize,
+    pub max_upload_bytes: usize,
+    pub max_vertices: usize,
+    pub max_faces: usize,
+}
+
+/// The served version of a model.
+#[derive(Clone)]
+pub struct Served {
+    pub meta: VersionMeta,
+    pub model: Arc<PreparedModel>,
+}
+
+/// One model id: the served version and the newest one (the same, or a newer pending/failed).
+#[derive(Clone)]
+struct Record {
+    serving: Option<Served>,
+    newest: VersionMeta,
+}
+
+/// A model as reported by the API.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, utoipa::ToSchema)]
+pub struct ModelView {
+    pub id: String,
+    /// Served version, or the newest when none is served yet.
+    pub version: u64,
+    /// `pending`, `ready` or `failed`.
+    pub status: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    pub diameter_m: Option<f64>,
+    pub voxel_size_m: Option<f64>,
+    pub num_vertices: u64,
+    pub num_faces: u64,
+    pub num_samples: Option<u64>,
+    pub feature_version: u32,
+    pub created: String,
+    /// The newest version while it is not the served one (a re-upload in progress or failed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pending_version: Option<u64>,
+    pub source_format: String,
+}
+
+/// Features to compute for a stored version.
+pub struct PrepareTask {
+    pub meta: VersionMeta,
+    source: Arc<Shape>,
+}
+
+/// The registry over a store.
+pub struct Registry {
+    store: Arc<dyn ModelStore>,
+    records: RwLock<BTreeMap<String, Record>>,
+    limits: RegistryLimits,
+    params: PrepareParams,
+}
+
+/// Model ids: 1-64 characters of `A-Z a-z 0-9 . _ -`, not starting with `.` or `-`; ids are
+/// directory names in the store, so nothing else (no `/`, no `..`) may get through.
+pub fn validate_id(id: &str) -> Result<(), ServiceError> {
+    let ok = !id.is_empty()
+        && id.len() <= 64
+        && !id.starts_with(['.', '-'])
+        && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(ServiceError::InvalidArgument(format!(
+            "invalid model id {id:?}: use 1-64 characters of A-Z a-z 0-9 . _ - (not starting with . or -)"
+        )))
+    }
+}
+
+fn store_err(e: StoreError) -> ServiceError {
+    ServiceError::Internal(format!("model store: {e}"))
+}
+
+impl Registry {
+    /// Loads what the store holds. Versions whose features are missing (a crash during
+    /// preparation) or from an older build are returned as tasks to recompute; corrupt ones
+    /// are marked failed with the reason, never fatal.
+    pub fn open(
+        store: Arc<dyn ModelStore>,
+        limits: RegistryLimits,
+        params: PrepareParams,
+    ) -> Result<(Self, Vec<PrepareTask>), ServiceError> {
+        let reg = Self { store, records: RwLock::new(BTreeMap::new()), limits, params };
+        let mut tasks = Vec::new();
+        for stored in reg.store.list().map_err(store_err)? {
+            for (version, why) in &stored.broken {
+                tracing::error!(id = %stored.id, version, "unreadable model metadata: {why}");
+            }
+            let Some(newest) = stored.versions.last().cloned() else { continue };
+            let mut record = Record { serving: None, newest: newest.clone() };
+            if let Some(cur) = stored.current.and_then(|v| stored.versions.iter().find(|m| m.version == v)) {
+                match reg.load_served(cur) {
+                    Ok(Some(served)) => record.serving = Some(served),
+                    Ok(None) => tasks.extend(reg.recompute_task(cur)),
+                    Err(reason) => {
+                        tracing::error!(id = %cur.id, version = cur.version, "stored model unusable: {reason}");
+                        reg.mark_failed_meta(cur, &reason);
+                        if cur.version == newest.version {
+                            record.newest.state = StoredState::Failed { reason };
+                        }
+                    }
+                }
+            }
+            if newest.state == StoredState::Pending
+                && record.serving.as_ref().is_none_or(|s| s.meta.version != newest.version)
+            {
+                tasks.extend(reg.recompute_task(&newest));
+            }
+            reg.records.write().expect("registry lock").insert(stored.id.clone(), record);
+        }
+        Ok((reg, tasks))
+    }
+
+    /// Reads and verifies a version's features; `Ok(None)` when they must be recomputed.
+    fn load_served(&self, meta: &VersionMeta) -> Result<Option<Served>, String> {
+        let Some(bytes) = self.store.load_features(&meta.id, meta.version).map_err(|e| e.to_string())? else {
+            return Ok(None);
+        };
+        match decode(&bytes) {
+            Ok(model) => Ok(Some(Served { meta: meta.clone(), model: Arc::new(model) })),
+            Err(DecodeError::FeatureVersion { found, expected }) => {
+                tracing::info!(id = %meta.id, found, expected, "features from another build: recomputing");
+                Ok(None)
+            }
+            Err(e) => Err(format!("stored features: {e}")),
+        }
+    }
+
+    fn recompute_task(&self, meta: &VersionMeta) -> Option<PrepareTask> {
+        match self.store.load_source(meta).map_err(|e| e.to_string()).and_then(|bytes| {
+            read_bytes(&bytes, Format::from_extension(&meta.source_format), &self.read_options())
+                .map_err(|e| e.to_string())
+        }) {
+            Ok(shape) => Some(PrepareTask { meta: meta.clone(), source: Arc::new(shape) }),
+            Err(reason) => {
+                tracing::error!(id = %meta.id, version = meta.version, "stored source unusable: {reason}");
+                self.mark_failed_meta(meta, &reason);
+                None
+            }
+        }
+    }
+
+    fn mark_failed_meta(&self, meta: &VersionMeta, reason: &str) {
+        let mut m = meta.clone();
+        m.state = StoredState::Failed { reason: reason.to_string() };
+        if let Err(e) = self.store.update_meta(&m) {
+            tracing::error!(id = %meta.id, "cannot record failure: {e}");
+        }
+    }
+
+    fn read_options(&self) -> ReadOptions {
+        ReadOptions {
+            max_points: self.limits.max_vertices,
+            max_faces: self.limits.max_faces,
+            ..ReadOptions::default()
+        }
+    }
+
+    /// Validates an upload, stores it as a new pending version and returns the task that
+    /// prepares it. Runs file parsing, so call it from a blocking thread.
+    pub fn begin_upload(
+        &self,
+        id: &str,
+        bytes: &[u8],
+        format: Option<Format>,
+    ) -> Result<(ModelView, PrepareTask), ServiceError> {
+        validate_id(id)?;
+        if bytes.len() > self.limits.max_upload_bytes {
+            return Err(ServiceError::TooLarge {
+                what: "model upload".into(),
+                size: bytes.len() as u64,
+                limit: self.limits.max_upload_bytes as u64,
+            });
+        }
+        let shape = read_bytes(bytes, format, &self.read_options())?;
+        let detected = crate::cloud::detect_format(bytes, format)?;
+        let (num_vertices, num_faces) = match &shape {
+            Shape::Mesh(m) => (m.vertices.len() as u64, m.faces.len() as u64),
+            Shape::Cloud(c) => (c.len() as u64, 0),
+        };
+        let mut records = self.records.write().expect("registry lock");
+        let version = match records.get(id) {
+            Some(r) if r.newest.state == StoredState::Pending => {
+                return Err(ServiceError::AlreadyExists(format!(
+                    "model '{id}' version {} is still being prepared; retry when it is ready",
+                    r.newest.version
+                )));
+            }
+            Some(r) => r.newest.version + 1,
+            None if records.len() >= self.limits.max_models => {
+                return Err(ServiceError::TooLarge {
+                    what: "models in the registry".into(),
+                    size: records.len() as u64 + 1,
+                    limit: self.limits.max_models as u64,
+                });
+            }
+            None => 1,
+        };
+        let meta = VersionMeta {
+            id: id.to_string(),
+            version,
+            created: now_rfc3339(),
+            source_format: detected.extension().to_string(),
+            source_bytes: bytes.len() as u64,
+            source_crc32: crc32fast::hash(bytes),
+            num_vertices,
+            num_faces,
+            state: StoredState::Pending,
+        };
+        // Stored under the lock, so two uploads of one id cannot both get this version.
+        self.store.put_version(&meta, bytes).map_err(store_err)?;
+        let serving = records.get(id).and_then(|r| r.serving.clone());
+        records.insert(id.to_string(), Record { serving, newest: meta.clone() });
+        let view = view_of(id, records.get(id).expect("just inserted"));
+        Ok((view, PrepareTask { meta, source: Arc::new(shape) }))
+    }
+
+    /// Computes a task's features (CPU heavy: call from a blocking thread), stores them and
+    /// swaps the version in; on failure the version is marked failed and the served one stays.
+    pub fn complete(&self, task: PrepareTask) {
+        let PrepareTask { mut meta, source } = task;
+        let prepared = match &*source {
+            Shape::Mesh(m) => PreparedModel::prepare(m, &self.params),
+            Shape::Cloud(c) => PreparedModel::prepare_cloud(c, &self.params),
+        };
+        let result = prepared.map_err(|e| e.to_string()).and_then(|model| {
+            self.store.put_features(&meta.id, meta.version, &encode(&model)).map_err(|e| e.to_string())?;
+            Ok(model)
+        });
+        let mut records = self.records.write().expect("registry lock");
+        // Deleted, or superseded while preparing: nothing to swap in.
+        let Some(record) = records.get_mut(&meta.id).filter(|r| r.newest.version == meta.version) else {
+            return;
+        };
+        match result {
+            Ok(model) => {
+                meta.state = StoredState::Ready;
+                let stored = self
+                    .store
+                    .update_meta(&meta)
+                    .and_then(|_| self.store.set_current(&meta.id, meta.version));
+                if let Err(e) = stored {
+                    meta.state = StoredState::Failed { reason: format!("storing: {e}") };
+                    record.newest = meta;
+                    return;
+                }
+                let old = record.serving.replace(Served { meta: meta.clone(), model: Arc::new(model) });
+                record.newest = meta;
+                if let Some(old) = old
+                    && let Err(e) = self.store.remove_version(&old.meta.id, old.meta.version)
+                {
+                    tracing::warn!(id = %old.meta.id, version = old.meta.version, "old version not removed: {e}");
+                }
+            }
+            Err(reason) => {
+                tracing::warn!(id = %meta.id, version = meta.version, "model preparation failed: {reason}");
+                self.mark_failed_meta(&meta, &reason);
+                meta.state = StoredState::Failed { reason };
+                record.newest = meta;
+            }
+        }
+    }
+
+    /// The served model of `id`.
+    pub fn get_ready(&self, id: &str) -> Result<Served, ServiceError> {
+        let records = self.records.read().expect("registry lock");
+        let r = records.get(id).ok_or_else(|| ServiceError::NotFound(id.to_string()))?;
+        r.serving.clone().ok_or_else(|| ServiceError::NotReady {
+            id: id.to_string(),
+            state: state_name(&r.newest.state).into(),
+        })
+    }
+
+    pub fn get(&self, id: &str) -> Result<ModelView, ServiceError> {
+        let records = self.records.read().expect("registry lock");
+        records.get(id).map(|r| view_of(id, r)).ok_or_else(|| ServiceError::NotFound(id.to_string()))
+    }
+
+    pub fn list(&self) -> Vec<ModelView> {
+        self.records.read().expect("registry lock").iter().map(|(id, r)| view_of(id, r)).collect()
+    }
+
+    /// Removes a model; requests already running keep their copy.
+    pub fn delete(&self, id: &str) -> Result<(), ServiceError> {
+        validate_id(id)?;
+        let removed = self.records.write().expect("registry lock").remove(id);
+        if removed.is_none() {
+            return Err(ServiceError::NotFound(id.to_string()));
+        }
+        self.store.delete_model(id).map_err(store_err)
+    }
+
+    /// Model counts by status (for metrics).
+    pub fn counts(&self) -> BTreeMap<&'static str, usize> {
+        let mut out = BTreeMap::from([("pending", 0), ("ready", 0), ("failed", 0)]);
+        for r in self.records.read().expect("registry lock").values() {
+            *out.get_mut(status_of(r)).expect("known status") += 1;
+        }
+        out
+    }
+}
+
+fn state_name(s: &StoredState) -> &'static str {
+    match s {
+        StoredState::Pending => "pending",
+        StoredState::Ready => "ready",
+        StoredState::Failed { .. } => "failed",
+    }
+}
+
+fn status_of(r: &Record) -> &'static str {
+    if r.serving.is_some() { "ready" } else { state_name(&r.newest.state) }
+}
+
+fn view_of(id: &str, r: &Record) -> ModelView {
+    let shown = r.serving.as_ref().map_or(&r.newest, |s| &s.meta);
+    let model = r.serving.as_ref().map(|s| &s.model);
+    ModelView {
+        id: id.to_string(),
+        version: shown.version,
+        status: status_of(r).to_string(),
+        error: match &r.newest.state {
+            StoredState::Failed { reason } => Some(reason.clone()),
+            _ => None,
+        },
+        diameter_m: model.map(|m| m.diameter),
+        voxel_size_m: model.map(|m| m.voxel),
+        num_vertices: shown.num_vertices,
+        num_faces: shown.num_faces,
+        num_samples: model.map(|m| m.samples.len() as u64),
+        feature_version: FEATURE_VERSION,
+        created: shown.created.clone(),
+        pending_version: (r.newest.version != shown.version).then_some(r.newest.version),
+        source_format: shown.source_format.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cloud::{StlEncoding, write};
+    use crate::service::store::FsStore;
+    use crate::synth::shapes::builtin;
+
+    fn limits() -> RegistryLimits {
+        RegistryLimits { max_models: 3, max_upload_bytes: 1 << 20, max_vertices: 100_000, max_faces: 100_000 }
+    }
+
+    fn stl(name: &str) -> Vec<u8> {
+        let mut out = Vec::new();
+        write::stl(&mut out, &builtin(name).unwrap(), StlEncoding::Binary).unwrap();
+        out
+    }
+
+    #[test]
+    fn upload_prepare_swap_reload_delete() {
+        let dir = tempfile::tempdir().unwrap();
+        let open = || {
+            Registry::open(Arc::new(FsStore::open(dir.path()).unwrap()), limits(), PrepareParams::default())
+        };
+        let (reg, tasks) = open().unwrap();
+        assert!(tasks.is_empty());
+        let (view, task) = reg.begin_upload("nut", &stl("nut"), None).unwrap();
+        assert_eq!((view.version, view.status.as_str(), view.source_format.as_str()), (1, "pending", "stl"));
+        assert!(matches!(reg.get_ready("nut"), Err(ServiceError::NotReady { .. })));
+        // A second upload while the first is pending conflicts.
+        assert!(matches!(reg.begin_upload("nut", &stl("nut"), None), Err(ServiceError::AlreadyExists(_))));
+        reg.complete(task);
+        let v1 = reg.get_ready("nut").unwrap();
+        assert_eq!(v1.meta.version, 1);
+        // Re-upload: version 2 pending while version 1 keeps serving.
+        let (view, task) = reg.begin_upload("nut", &stl("tee"), None).unwrap();
+        assert_eq!((view.version, view.pending_version, view.status.as_str()), (1, Some(2), "ready"));
+        assert_eq!(reg.get_ready("nut").unwrap().meta.version, 1);
+        reg.complete(task);
+        assert_eq!(reg.get_ready("nut").unwrap().meta.version, 2);
+        drop(reg);
+        // Restart: the registry comes back with version 2 served, nothing to recompute.
+        let (reg, tasks) = open().unwrap();
+        assert!(tasks.is_empty());
+        let served = reg.get_ready("nut").unwrap();
+        assert_eq!(served.meta.version, 2);
+        assert_eq!(served.model.num_faces, builtin("tee").unwrap().faces.len());
+        reg.delete("nut").unwrap();
+        assert!(matches!(reg.get("nut"), Err(ServiceError::NotFound(_))));
+        let (reg, _) = open().unwrap();
+        assert!(reg.list().is_empty());
+    }
+
+    #[test]
+    fn bad_uploads_are_rejected_and_store_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let (reg, _) =
+            Registry::open(Arc::new(FsStore::open(dir.path()).unwrap()), limits(), PrepareParams::default())
+                .unwrap();
+        for bad in ["", "../x", "a/b", ".hidden", &"x".repeat(65)] {
+            assert!(
+                matches!(reg.begin_upload(bad, &stl("nut"), None), Err(ServiceError::InvalidArgument(_))),
+                "{bad:?}"
+            );
+        }
+        assert!(matches!(
+            reg.begin_upload("junk", b"not a mesh at all \x00\x01", None),
+            Err(ServiceError::InvalidArgument(_))
+        ));
+        let huge = vec![0u8; (1 << 20) + 1];
+        assert!(matches!(reg.begin_upload("big", &huge, None), Err(ServiceError::TooLarge { .. })));
+        for id in ["a", "b", "c"] {
+            let (_, t) = reg.begin_upload(id, &stl("box"), None).unwrap();
+            reg.complete(t);
+        }
+        assert!(matches!(reg.begin_upload("d", &stl("box"), None), Err(ServiceError::TooLarge { .. })));
+        assert_eq!(reg.list().len(), 3);
+    }
+
+    #[test]
+    fn interrupted_preparation_resumes_and_corruption_fails_cleanly() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = || Arc::new(FsStore::open(dir.path()).unwrap());
+        let (reg, _) = Registry::open(store(), limits(), PrepareParams::default()).unwrap();
+        let (_, task) = reg.begin_upload("p", &stl("nut"), None).unwrap();
+        drop(task); // the process died before preparing
+        let (_, t2) = reg.begin_upload("q", &stl("box"), None).unwrap();
+        reg.complete(t2);
+        drop(reg);
+        // Corrupt q's features: one flipped byte.
+        let f = dir.path().join("models/q/1/features");
+        let mut bytes = std::fs::read(&f).unwrap();
+        let n = bytes.len();
+        bytes[n - 10] ^= 1;
+        std::fs::write(&f, bytes).unwrap();
+        let (reg, tasks) = Registry::open(store(), limits(), PrepareParams::default()).unwrap();
+        assert_eq!(tasks.len(), 1, "p is prepared again");
+        let q = reg.get("q").unwrap();
+        assert_eq!(q.status, "failed");
+        assert!(q.error.unwrap().contains("checksum"));
+        for t in tasks {
+            reg.complete(t);
+        }
+        assert_eq!(reg.get("p").unwrap().status, "ready");
+    }
+}

@@ -1,0 +1,348 @@
+//! Persistent storage of uploaded models, behind a trait so that a backend shared by several
+//! replicas can replace the local data directory.
+//!
+//! The local layout, `DATA/models/<id>/`:
+//!
+//! ```text
+//! current              the version served (text), written atomically
+//! <version>/source     the uploaded file, as received
+//! <version>/meta.json  VersionMeta (state pending / ready / failed, sizes, checksum of source)
+//! <version>/features   the prepared model (model::store container, checksummed)
+//! ```
+//!
+//! Every file is written to a temporary name, fsynced and renamed, and the directory fsynced,
+//! so a crash leaves either the old or the new file, never a torn one.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use serde::{Deserialize, Serialize};
+
+/// The state of a stored version.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "state", rename_all = "lowercase")]
+pub enum StoredState {
+    Pending,
+    Ready,
+    Failed { reason: String },
+}
+
+/// `meta.json` of one version.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VersionMeta {
+    pub id: String,
+    pub version: u64,
+    /// RFC 3339, UTC.
+    pub created: String,
+    pub source_format: String,
+    pub source_bytes: u64,
+    /// CRC-32 of the source file, checked when it is read back.
+    pub source_crc32: u32,
+    pub num_vertices: u64,
+    pub num_faces: u64,
+    #[serde(flatten)]
+    pub state: StoredState,
+}
+
+/// What the store holds for one model id.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredModel {
+    pub id: String,
+    /// The version marked as served, if any.
+    pub current: Option<u64>,
+    /// Every version whose metadata could be read, oldest first.
+    pub versions: Vec<VersionMeta>,
+    /// Versions whose metadata could not be read (id, version, why).
+    pub broken: Vec<(u64, String)>,
+}
+
+/// Storage failures.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Corrupt { path: String, message: String },
+}
+
+/// Where models live. Implementations are called from blocking threads.
+pub trait ModelStore: Send + Sync + 'static {
+    fn list(&self) -> Result<Vec<StoredModel>, StoreError>;
+    /// Stores a new version's source and metadata (before its features exist).
+    fn put_version(&self, meta: &VersionMeta, source: &[u8]) -> Result<(), StoreError>;
+    fn update_meta(&self, meta: &VersionMeta) -> Result<(), StoreError>;
+    fn put_features(&self, id: &str, version: u64, features: &[u8]) -> Result<(), StoreError>;
+    /// The features of a version, `None` when they were never written.
+    fn load_features(&self, id: &str, version: u64) -> Result<Option<Vec<u8>>, StoreError>;
+    /// The source of a version, verified against its checksum.
+    fn load_source(&self, meta: &VersionMeta) -> Result<Vec<u8>, StoreError>;
+    fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError>;
+    fn remove_version(&self, id: &str, version: u64) -> Result<(), StoreError>;
+    fn delete_model(&self, id: &str) -> Result<(), StoreError>;
+}
+
+/// The embedded default: a local data directory.
+pub struct FsStore {
+    root: PathBuf,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
+    move |source| StoreError::Io { path: path.display().to_string(), source }
+}
+
+static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// Writes `bytes` to `path` atomically (temp file, fsync, rename, fsync of the directory).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+    use std::io::Write;
+    let dir = path.parent().expect("store paths have a parent");
+    let name = path.file_name().expect("store paths have a file name").to_string_lossy();
+    let tmp = dir.join(format!(
+        ".{name}.tmp-{}-{}",
+        std::process::id(),
+        TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp).map_err(io(&tmp))?;
+        f.write_all(bytes).map_err(io(&tmp))?;
+        f.sync_all().map_err(io(&tmp))?;
+        std::fs::rename(&tmp, path).map_err(io(path))?;
+        std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+impl FsStore {
+    /// Opens (creating) `root`; leftovers of interrupted writes and deletes are swept.
+    pub fn open(root: &Path) -> Result<Self, StoreError> {
+        let models = root.join("models");
+        std::fs::create_dir_all(&models).map_err(io(&models))?;
+        let trash = root.join("trash");
+        if trash.exists() {
+            std::fs::remove_dir_all(&trash).map_err(io(&trash))?;
+        }
+        Ok(Self { root: root.to_path_buf() })
+    }
+
+    fn model_dir(&self, id: &str) -> PathBuf {
+        self.root.join("models").join(id)
+    }
+
+    fn version_dir(&self, id: &str, version: u64) -> PathBuf {
+        self.model_dir(id).join(version.to_string())
+    }
+
+    fn read_meta(path: &Path) -> Result<VersionMeta, StoreError> {
+        let bytes = std::fs::read(path).map_err(io(path))?;
+        serde_json::from_slice(&bytes)
+            .map_err(|e| StoreError::Corrupt { path: path.display().to_string(), message: e.to_string() })
+    }
+}
+
+impl ModelStore for FsStore {
+    fn list(&self) -> Result<Vec<StoredModel>, StoreError> {
+        let models = self.root.join("models");
+        let mut out = Vec::new();
+        for e in std::fs::read_dir(&models).map_err(io(&models))? {
+            let e = e.map_err(io(&models))?;
+            let id = e.file_name().to_string_lossy().into_owned();
+            if !e.path().is_dir() || id.starts_with('.') {
+                continue;
+            }
+            let dir = e.path();
+            let current_path = dir.join("current");
+            let current = match std::fs::read_to_string(&current_path) {
+                Ok(s) => Some(s.trim().parse::<u64>().map_err(|err| StoreError::Corrupt {
+                    path: current_path.display().to_string(),
+                    message: err.to_string(),
+                })?),
+                Err(err) if err.kind() == std::io::ErrorKind::NotFound => None,
+                Err(err) => {
+                    return Err(StoreError::Io { path: current_path.display().to_string(), source: err });
+                }
+            };
+            let mut versions = Vec::new();
+            let mut broken = Vec::new();
+            for v in std::fs::read_dir(&dir).map_err(io(&dir))? {
+                let v = v.map_err(io(&dir))?;
+                let Ok(version) = v.file_name().to_string_lossy().parse::<u64>() else { continue };
+                match Self::read_meta(&v.path().join("meta.json")) {
+                    Ok(m) => versions.push(m),
+                    Err(err) => broken.push((version, err.to_string())),
+                }
+            }
+            versions.sort_by_key(|m| m.version);
+            out.push(StoredModel { id, current, versions, broken });
+        }
+        out.sort_by(|a, b| a.id.cmp(&b.id));
+        Ok(out)
+    }
+
+    fn put_version(&self, meta: &VersionMeta, source: &[u8]) -> Result<(), StoreError> {
+        let dir = self.version_dir(&meta.id, meta.version);
+        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        write_atomic(&dir.join("source"), source)?;
+        self.update_meta(meta)
+    }
+
+    fn update_meta(&self, meta: &VersionMeta) -> Result<(), StoreError> {
+        let path = self.version_dir(&meta.id, meta.version).join("meta.json");
+        let bytes = serde_json::to_vec_pretty(meta).expect("metadata serialises");
+        write_atomic(&path, &bytes)
+    }
+
+    fn put_features(&self, id: &str, version: u64, features: &[u8]) -> Result<(), StoreError> {
+        write_atomic(&self.version_dir(id, version).join("features"), features)
+    }
+
+    fn load_features(&self, id: &str, version: u64) -> Result<Option<Vec<u8>>, StoreError> {
+        let path = self.version_dir(id, version).join("features");
+        match std::fs::read(&path) {
+            Ok(b) => Ok(Some(b)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(StoreError::Io { path: path.display().to_string(), source: e }),
+        }
+    }
+
+    fn load_source(&self, meta: &VersionMeta) -> Result<Vec<u8>, StoreError> {
+        let path = self.version_dir(&meta.id, meta.version).join("source");
+        let bytes = std::fs::read(&path).map_err(io(&path))?;
+        let crc = crc32fast::hash(&bytes);
+        if bytes.len() as u64 != meta.source_bytes || crc != meta.source_crc32 {
+            return Err(StoreError::Corrupt {
+                path: path.display().to_string(),
+                message: format!(
+                    "{} bytes with checksum {crc:08x}, expected {} bytes with {:08x}",
+                    bytes.len(),
+                    meta.source_bytes,
+                    meta.source_crc32
+                ),
+            });
+        }
+        Ok(bytes)
+    }
+
+    fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError> {
+        write_atomic(&self.model_dir(id).join("current"), version.to_string().as_bytes())
+    }
+
+    fn remove_version(&self, id: &str, version: u64) -> Result<(), StoreError> {
+        self.discard(&self.version_dir(id, version))
+    }
+
+    fn delete_model(&self, id: &str) -> Result<(), StoreError> {
+        self.discard(&self.model_dir(id))
+    }
+}
+
+impl FsStore {
+    /// Moves a directory to the trash first, so a crash mid-delete never leaves half of it
+    /// looking like a model; the trash is emptied now and at the next start.
+    fn discard(&self, dir: &Path) -> Result<(), StoreError> {
+        if !dir.exists() {
+            return Ok(());
+        }
+        let trash = self.root.join("trash");
+        std::fs::create_dir_all(&trash).map_err(io(&trash))?;
+        let target = trash.join(format!(
+            "{}-{}-{}",
+            dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            std::process::id(),
+            TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
+        ));
+        std::fs::rename(dir, &target).map_err(io(dir))?;
+        std::fs::remove_dir_all(&target).map_err(io(&target))
+    }
+}
+
+/// Now as RFC 3339 UTC with second precision.
+pub fn now_rfc3339() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    rfc3339(secs)
+}
+
+/// Seconds since the Unix epoch as `YYYY-MM-DDTHH:MM:SSZ` (Howard Hinnant's civil-from-days).
+pub fn rfc3339(secs: u64) -> String {
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn meta(id: &str, version: u64, source: &[u8]) -> VersionMeta {
+        VersionMeta {
+            id: id.into(),
+            version,
+            created: now_rfc3339(),
+            source_format: "stl".into(),
+            source_bytes: source.len() as u64,
+            source_crc32: crc32fast::hash(source),
+            num_vertices: 4,
+            num_faces: 4,
+            state: StoredState::Pending,
+        }
+    }
+
+    #[test]
+    fn versions_round_trip_and_delete_leaves_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = FsStore::open(dir.path()).unwrap();
+        let m1 = meta("part", 1, b"solid a");
+        store.put_version(&m1, b"solid a").unwrap();
+        store.put_features("part", 1, b"features").unwrap();
+        store.set_current("part", 1).unwrap();
+        let mut m2 = meta("part", 2, b"solid b");
+        store.put_version(&m2, b"solid b").unwrap();
+        m2.state = StoredState::Failed { reason: "no faces".into() };
+        store.update_meta(&m2).unwrap();
+        let listed = store.list().unwrap();
+        assert_eq!(listed.len(), 1);
+        assert_eq!(listed[0].current, Some(1));
+        assert_eq!(listed[0].versions, vec![m1.clone(), m2.clone()]);
+        assert_eq!(store.load_features("part", 1).unwrap().unwrap(), b"features");
+        assert_eq!(store.load_features("part", 2).unwrap(), None);
+        assert_eq!(store.load_source(&m1).unwrap(), b"solid a");
+        store.delete_model("part").unwrap();
+        assert!(store.list().unwrap().is_empty());
+        assert!(
+            !dir.path().join("trash").exists()
+                || std::fs::read_dir(dir.path().join("trash")).unwrap().count() == 0
+        );
+    }
+
+    #[test]
+    fn corrupt_source_and_meta_are_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = FsStore::open(dir.path()).unwrap();
+        let m = meta("p", 1, b"abc");
+        store.put_version(&m, b"abc").unwrap();
+        std::fs::write(dir.path().join("models/p/1/source"), b"abd").unwrap();
+        assert!(matches!(store.load_source(&m), Err(StoreError::Corrupt { .. })));
+        std::fs::write(dir.path().join("models/p/1/meta.json"), b"{not json").unwrap();
+        let listed = store.list().unwrap();
+        assert!(listed[0].versions.is_empty());
+        assert_eq!(listed[0].broken.len(), 1);
+    }
+
+    #[test]
+    fn rfc3339_of_known_instants() {
+        assert_eq!(rfc3339(0), "1970-01-01T00:00:00Z");
+        assert_eq!(rfc3339(951_782_400), "2000-02-29T00:00:00Z");
+        assert_eq!(rfc3339(1_796_990_400), "2026-12-11T12:00:00Z");
+    }
+}
