@@ -3,9 +3,11 @@
 
 mod bench;
 mod bench_kernels;
+mod client;
 mod common;
 mod eval;
 mod register;
+mod serve;
 mod synth;
 
 use clap::{Parser, Subcommand};
@@ -20,6 +22,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the registration service (gRPC + HTTP) with its model registry.
+    Serve(focusreg::service::config::ServeConfig),
+    /// Upload models to / register scenes with a running server (gRPC).
+    Client(client::Args),
     /// Register a CAD model in one scene and print every instance's pose as JSON.
     Register(register::Args),
     /// Register every scene of a bench set, write predictions, report times and scores.
@@ -32,13 +38,24 @@ enum Command {
     Synth(synth::Args),
 }
 
+/// Logs go to standard error, as text or (for `serve --log-json`) JSON lines; `RUST_LOG`
+/// selects levels (default info).
+fn init_logging(json: bool) {
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    if json {
+        builder.json().init();
+    } else {
+        builder.init();
+    }
+}
+
 pub fn main() -> std::process::ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
-        .with_writer(std::io::stderr)
-        .init();
     let cli = Cli::parse();
+    init_logging(matches!(&cli.command, Command::Serve(c) if c.log_json));
     let result = match cli.command {
+        Command::Serve(cfg) => serve::run(cfg),
+        Command::Client(a) => client::run(a),
         Command::Register(a) => register::run(a),
         Command::Bench(a) => bench::run(a),
         Command::BenchKernels(a) => bench_kernels::run(a),

@@ -132,15 +132,17 @@ pub struct MatchJob {
 
 /// Runs work items; the orchestration in [`register_staged`] does not care where.
 pub trait StageRunner: Sync {
+    /// What can go wrong running a job (the service adds overload, deadlines, cancellation).
+    type Error: From<PipelineError> + Send;
     /// Centers and proposals of one focusing job.
-    fn focus(&self, job: FocusJob) -> impl Future<Output = Result<FocusOutput, PipelineError>> + Send;
+    fn focus(&self, job: FocusJob) -> impl Future<Output = Result<FocusOutput, Self::Error>> + Send;
     /// The scene left for the next round.
-    fn reduce(&self, job: ReduceJob) -> impl Future<Output = Result<Arc<SceneData>, PipelineError>> + Send;
+    fn reduce(&self, job: ReduceJob) -> impl Future<Output = Result<Arc<SceneData>, Self::Error>> + Send;
     /// The outcome of each matching job, in job order.
     fn match_proposals(
         &self,
         jobs: Vec<MatchJob>,
-    ) -> impl Future<Output = Result<Vec<MatchOutcome>, PipelineError>> + Send;
+    ) -> impl Future<Output = Result<Vec<MatchOutcome>, Self::Error>> + Send;
 }
 
 /// What one matching job produced, and how its time split between pose search and refinement.
@@ -243,6 +245,8 @@ impl Pipeline {
 pub struct LocalRunner<'a>(pub &'a Pipeline);
 
 impl StageRunner for LocalRunner<'_> {
+    type Error = PipelineError;
+
     async fn focus(&self, job: FocusJob) -> Result<FocusOutput, PipelineError> {
         Ok(self.0.focus_job(&job))
     }
@@ -265,7 +269,7 @@ pub async fn register_staged<R: StageRunner>(
     full: Arc<SceneData>,
     model: Arc<PreparedModel>,
     opts: &RegisterOptions,
-) -> Result<Registration, PipelineError> {
+) -> Result<Registration, R::Error> {
     let t0 = Instant::now();
     let mut timing = Timing::default();
     let dup_distance = duplicate_distance(&model);

@@ -114,7 +114,7 @@ impl From<CloudError> for ServiceError {
     fn from(e: CloudError) -> Self {
         match e {
             CloudError::TooLarge { what, count, limit } => {
-                ServiceError::TooLarge { what: what.to_string(), size: count as u64, limit: limit as u64 }
+                ServiceError::TooLarge { what: what.to_string(), size: count, limit: limit as u64 }
             }
             CloudError::Io { .. } => ServiceError::Internal(e.to_string()),
             other => ServiceError::InvalidArgument(other.to_string()),

@@ -1,6 +1,22 @@
 //! The registration service: gRPC and HTTP adapters over one dispatcher.
+//!
+//! ```text
+//! grpc.rs / http.rs   protocol adapters: decode, call the dispatcher, encode
+//! dispatcher.rs       admission, deadlines, registry calls, staged registration
+//! scheduler.rs        scene and match queues, dynamic batchers, worker threads
+//! registry.rs         models: versions, background preparation, atomic swap
+//! store.rs            where models persist (local data directory)
+//! ```
 
+pub mod config;
+pub mod dispatcher;
 pub mod error;
+pub mod grpc;
+pub mod http;
+pub mod metrics;
 pub mod proto;
 pub mod registry;
+pub mod scene_input;
+pub mod scheduler;
+pub mod server;
 pub mod store;

@@ -314,6 +314,10 @@ impl Registry {
         self.store.delete_model(id).map_err(store_err)
     }
 
+    pub fn limits(&self) -> &RegistryLimits {
+        &self.limits
+    }
+
     /// Model counts by status (for metrics).
     pub fn counts(&self) -> BTreeMap<&'static str, usize> {
         let mut out = BTreeMap::from([("pending", 0), ("ready", 0), ("failed", 0)]);

@@ -133,6 +133,16 @@ pub fn simulate(model: &Mesh, n: usize, seed: u64, setup: &Setup, params: &Scene
     SimScene { seed, scan, instances, pile, num_instance_points: visible.iter().sum() }
 }
 
+/// A scene of `n` copies of `model` in a bin sized for them, 640x480 with the default camera:
+/// the quick in-memory scene used for warm-up and examples.
+pub fn quick_scene(model: &Mesh, n: usize, seed: u64) -> SimScene {
+    let (lo, hi) = crate::geometry::sampling::bounds(&model.vertices);
+    let e = (hi - lo).cast::<f64>();
+    let bin = BinSpec { inner: super::bin::bin_for([e.x, e.y, e.z], n.max(1)), wall: 0.008 };
+    let setup = Setup::new(bin, (640, 480), 40.0, 0.64);
+    simulate(model, n, seed, &setup, &SceneParams::default())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,153 @@
+//! `focusreg client`: talk to a running server over gRPC without writing code.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Args as ClapArgs, Subcommand};
+use focusreg::service::proto::registration_service_client::RegistrationServiceClient;
+use focusreg::service::proto::{self, register_chunk, upload_model_chunk};
+use tonic::transport::Channel;
+
+#[derive(ClapArgs, Debug)]
+pub struct Args {
+    /// gRPC address of the server.
+    #[arg(long, env = "FOCUSREG_SERVER", default_value = "http://127.0.0.1:50051", global = true)]
+    server: String,
+    #[command(subcommand)]
+    command: ClientCommand,
+}
+
+#[derive(Subcommand, Debug)]
+enum ClientCommand {
+    /// Upload a CAD model (STL / OBJ / PLY mesh or a point cloud) as a new version of ID.
+    Upload {
+        #[arg(long)]
+        id: String,
+        file: PathBuf,
+        /// Wait until the model is ready (or failed).
+        #[arg(long)]
+        wait: bool,
+    },
+    /// Register a scene file against model ID and print the JSON result.
+    Register {
+        #[arg(long)]
+        model: String,
+        scene: PathBuf,
+        #[arg(long)]
+        max_instances: Option<u32>,
+        #[arg(long)]
+        min_confidence: Option<f64>,
+        /// Deadline in milliseconds (sent as grpc-timeout).
+        #[arg(long)]
+        timeout_ms: Option<u64>,
+    },
+    /// List the registry's models.
+    List,
+    /// Show one model.
+    Get { id: String },
+    /// Delete a model.
+    Delete { id: String },
+}
+
+/// Chunk size of streamed uploads and scenes.
+const CHUNK: usize = 1 << 20;
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    rt.block_on(async move {
+        let channel = Channel::from_shared(args.server.clone())?
+            .connect()
+            .await
+            .with_context(|| format!("connecting to {}", args.server))?;
+        let mut client = RegistrationServiceClient::new(channel).max_decoding_message_size(256 << 20);
+        match args.command {
+            ClientCommand::Upload { id, file, wait } => {
+                let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
+                let format = file.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
+                let mut msgs = vec![proto::UploadModelChunk {
+                    part: Some(upload_model_chunk::Part::Header(proto::UploadHeader {
+                        id: id.clone(),
+                        format,
+                    })),
+                }];
+                msgs.extend(bytes.chunks(CHUNK).map(|c| proto::UploadModelChunk {
+                    part: Some(upload_model_chunk::Part::Data(bytes::Bytes::copy_from_slice(c))),
+                }));
+                let mut info = client.upload_model(tokio_stream::iter(msgs)).await?.into_inner();
+                while wait && info.status == proto::ModelStatus::Pending as i32
+                    || wait && info.pending_version.is_some() && info.error.is_empty()
+                {
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                    info = client.get_model(proto::GetModelRequest { id: id.clone() }).await?.into_inner();
+                }
+                println!("{}", serde_json::to_string_pretty(&info_json(&info))?);
+            }
+            ClientCommand::Register { model, scene, max_instances, min_confidence, timeout_ms } => {
+                let bytes = std::fs::read(&scene).with_context(|| format!("reading {}", scene.display()))?;
+                let header = proto::RegisterHeader {
+                    model_id: model,
+                    encoding: proto::SceneEncoding::File as i32,
+                    options: Some(proto::RegisterOptions {
+                        method: proto::Method::Unspecified as i32,
+                        max_instances: max_instances.unwrap_or(0),
+                        min_confidence,
+                    }),
+                };
+                let mut msgs =
+                    vec![proto::RegisterChunk { part: Some(register_chunk::Part::Header(header)) }];
+                msgs.extend(bytes.chunks(CHUNK).map(|c| proto::RegisterChunk {
+                    part: Some(register_chunk::Part::Data(bytes::Bytes::copy_from_slice(c))),
+                }));
+                let mut req = tonic::Request::new(tokio_stream::iter(msgs));
+                if let Some(ms) = timeout_ms {
+                    req.set_timeout(Duration::from_millis(ms));
+                }
+                let r = client.register_stream(req).await?.into_inner();
+                println!("{}", serde_json::to_string_pretty(&response_json(&r))?);
+            }
+            ClientCommand::List => {
+                let r = client.list_models(proto::ListModelsRequest {}).await?.into_inner();
+                let all: Vec<_> = r.models.iter().map(info_json).collect();
+                println!("{}", serde_json::to_string_pretty(&all)?);
+            }
+            ClientCommand::Get { id } => {
+                let info = client.get_model(proto::GetModelRequest { id }).await?.into_inner();
+                println!("{}", serde_json::to_string_pretty(&info_json(&info))?);
+            }
+            ClientCommand::Delete { id } => {
+                client.delete_model(proto::DeleteModelRequest { id: id.clone() }).await?;
+                println!("deleted {id}");
+            }
+        }
+        Ok(())
+    })
+}
+
+fn info_json(i: &proto::ModelInfo) -> serde_json::Value {
+    let status = proto::ModelStatus::try_from(i.status).map_or("unknown", |s| match s {
+        proto::ModelStatus::Pending => "pending",
+        proto::ModelStatus::Ready => "ready",
+        proto::ModelStatus::Failed => "failed",
+        proto::ModelStatus::Unspecified => "unspecified",
+    });
+    serde_json::json!({
+        "id": i.id, "version": i.version, "status": status, "error": i.error,
+        "diameter_m": i.diameter_m, "voxel_size_m": i.voxel_size_m, "num_vertices": i.num_vertices,
+        "num_faces": i.num_faces, "num_samples": i.num_samples, "feature_version": i.feature_version,
+        "created": i.created, "pending_version": i.pending_version, "source_format": i.source_format,
+    })
+}
+
+fn response_json(r: &proto::RegisterResponse) -> serde_json::Value {
+    let t = r.timing.unwrap_or_default();
+    serde_json::json!({
+        "instances": r.instances.iter().map(|i| {
+            let c = i.center.unwrap_or_default();
+            serde_json::json!({"pose": i.pose, "confidence": i.confidence, "center": [c.x, c.y, c.z], "inlier_ratio": i.inlier_ratio})
+        }).collect::<Vec<_>>(),
+        "timing_ms": {"queue": t.queue_ms, "preprocess": t.preprocess_ms, "focus": t.focus_ms, "match": t.match_ms,
+                      "refine": t.refine_ms, "total": t.total_ms},
+        "model_id": r.model_id, "model_version": r.model_version,
+    })
+}

@@ -1,0 +1,101 @@
+//! The service configuration: one struct, every field a command-line flag and an environment
+//! variable (`focusreg serve --help` is the reference; the README has the table).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Args;
+
+use super::registry::RegistryLimits;
+use super::scheduler::SchedulerConfig;
+
+/// `focusreg serve` settings.
+#[derive(Args, Debug, Clone)]
+pub struct ServeConfig {
+    /// HTTP listen address (models upload, REST registration, health, metrics, OpenAPI).
+    #[arg(long, env = "FOCUSREG_HTTP_ADDR", default_value = "127.0.0.1:8080")]
+    pub http_addr: SocketAddr,
+    /// gRPC listen address (RegistrationService, grpc.health.v1, reflection).
+    #[arg(long, env = "FOCUSREG_GRPC_ADDR", default_value = "127.0.0.1:50051")]
+    pub grpc_addr: SocketAddr,
+    /// Data directory of the model registry (created if missing).
+    #[arg(long, env = "FOCUSREG_DATA_DIR", default_value = "./data")]
+    pub data_dir: PathBuf,
+    /// Worker threads running the pipeline stages (default: the number of cores).
+    #[arg(long, env = "FOCUSREG_WORKERS")]
+    pub workers: Option<usize>,
+    /// Requests in flight at once; beyond it requests are refused with 429 / RESOURCE_EXHAUSTED.
+    #[arg(long, env = "FOCUSREG_MAX_CONCURRENT_REQUESTS", default_value_t = 32)]
+    pub max_concurrent_requests: usize,
+    /// Items waiting per queue beyond which new work is refused (overload).
+    #[arg(long, env = "FOCUSREG_MAX_QUEUE_LEN", default_value_t = 1024)]
+    pub max_queue_len: usize,
+    /// Most work items per batch (1 disables batching).
+    #[arg(long, env = "FOCUSREG_MAX_BATCH_SIZE", default_value_t = 8)]
+    pub max_batch_size: usize,
+    /// Most points per batch, summed over its items.
+    #[arg(long, env = "FOCUSREG_MAX_BATCH_POINTS", default_value_t = 1_000_000)]
+    pub max_batch_points: usize,
+    /// How long a batcher waits for more items once it has one (0 = take what is queued).
+    #[arg(long, env = "FOCUSREG_MAX_BATCH_WAIT_MS", default_value_t = 0)]
+    pub max_batch_wait_ms: u64,
+    /// Deadline of a request that sets none (gRPC `grpc-timeout`, HTTP `x-request-timeout-ms`).
+    #[arg(long, env = "FOCUSREG_DEFAULT_TIMEOUT_MS", default_value_t = 30_000)]
+    pub default_timeout_ms: u64,
+    /// Largest scene accepted, in points.
+    #[arg(long, env = "FOCUSREG_MAX_SCENE_POINTS", default_value_t = 4_000_000)]
+    pub max_scene_points: usize,
+    /// Largest request body / gRPC message / streamed scene, in bytes (64 MiB holds a
+    /// 4-megapixel scene as packed float32 xyz).
+    #[arg(long, env = "FOCUSREG_MAX_REQUEST_BYTES", default_value_t = 64 << 20)]
+    pub max_request_bytes: usize,
+    /// Largest model upload, in bytes.
+    #[arg(long, env = "FOCUSREG_MAX_UPLOAD_BYTES", default_value_t = 128 << 20)]
+    pub max_upload_bytes: usize,
+    /// Most vertices (points) of an uploaded model.
+    #[arg(long, env = "FOCUSREG_MAX_MODEL_VERTICES", default_value_t = 5_000_000)]
+    pub max_model_vertices: usize,
+    /// Most faces of an uploaded model.
+    #[arg(long, env = "FOCUSREG_MAX_MODEL_FACES", default_value_t = 5_000_000)]
+    pub max_model_faces: usize,
+    /// Most models in the registry.
+    #[arg(long, env = "FOCUSREG_MAX_MODELS", default_value_t = 1000)]
+    pub max_models: usize,
+    /// On shutdown, how long requests in flight may finish before the process exits.
+    #[arg(long, env = "FOCUSREG_DRAIN_TIMEOUT_S", default_value_t = 20)]
+    pub drain_timeout_s: u64,
+    /// Log as JSON lines instead of text.
+    #[arg(long, env = "FOCUSREG_LOG_JSON")]
+    pub log_json: bool,
+}
+
+impl ServeConfig {
+    pub fn workers(&self) -> usize {
+        self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
+    }
+
+    pub fn scheduler(&self) -> SchedulerConfig {
+        SchedulerConfig {
+            workers: self.workers(),
+            max_batch_size: self.max_batch_size.max(1),
+            max_batch_points: self.max_batch_points,
+            max_batch_wait: Duration::from_millis(self.max_batch_wait_ms),
+            max_queue_len: self.max_queue_len,
+            max_scene_points: self.max_scene_points,
+        }
+    }
+
+    pub fn registry_limits(&self) -> RegistryLimits {
+        RegistryLimits {
+            max_models: self.max_models,
+            max_upload_bytes: self.max_upload_bytes,
+            max_vertices: self.max_model_vertices,
+            max_faces: self.max_model_faces,
+        }
+    }
+
+    pub fn default_timeout(&self) -> Duration {
+        Duration::from_millis(self.default_timeout_ms)
+    }
+}

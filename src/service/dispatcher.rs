@@ -1,0 +1,356 @@
+//! The one internal API both protocols call: admission control, deadlines, the model registry
+//! and the staged registration through the scheduler's queues. The gRPC and HTTP modules only
+//! translate requests and responses.
+
+use std::sync::Arc;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use tokio::sync::{Semaphore, oneshot, watch};
+
+use super::error::ServiceError;
+use super::metrics;
+use super::registry::{ModelView, Registry};
+use super::scene_input::SceneInput;
+use super::scheduler::{Done, SceneOut, SceneWork, Scheduler};
+use crate::cloud::Format;
+use crate::model::PreparedModel;
+use crate::pipeline::scene::SceneData;
+use crate::pipeline::{
+    FocusJob, FocusOutput, MatchJob, MatchOutcome, ReduceJob, RegisterOptions, Registration, StageRunner,
+    register_staged,
+};
+
+/// What the health endpoints report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Health {
+    /// Loading the registry, warming the workers.
+    Starting,
+    Serving,
+    /// Shutting down: finishing requests in flight, accepting no new ones.
+    Draining,
+}
+
+/// A registration request, whichever protocol it came from.
+#[derive(Debug, Clone)]
+pub struct RegisterCall {
+    pub model_id: String,
+    pub scene: SceneInput,
+    pub max_instances: Option<usize>,
+    pub min_confidence: Option<f64>,
+    /// Absolute deadline; `None` uses the configured default.
+    pub deadline: Option<Instant>,
+}
+
+/// Its answer.
+#[derive(Debug, Clone)]
+pub struct RegisterReply {
+    pub registration: Registration,
+    pub model_id: String,
+    pub model_version: u64,
+}
+
+/// Request defaults and limits the dispatcher applies.
+#[derive(Debug, Clone, Copy)]
+pub struct DispatchConfig {
+    pub max_concurrent_requests: usize,
+    pub default_timeout: Duration,
+    pub defaults: RegisterOptions,
+}
+
+pub struct Dispatcher {
+    registry: Arc<Registry>,
+    scheduler: Arc<Scheduler>,
+    admission: Arc<Semaphore>,
+    inflight: AtomicUsize,
+    config: DispatchConfig,
+    health: watch::Sender<Health>,
+}
+
+impl Dispatcher {
+    pub fn new(registry: Arc<Registry>, scheduler: Arc<Scheduler>, config: DispatchConfig) -> Self {
+        let (health, _) = watch::channel(Health::Starting);
+        Self {
+            registry,
+            scheduler,
+            admission: Arc::new(Semaphore::new(config.max_concurrent_requests.max(1))),
+            inflight: AtomicUsize::new(0),
+            config,
+            health,
+        }
+    }
+
+    pub fn health(&self) -> Health {
+        *self.health.borrow()
+    }
+
+    pub fn watch_health(&self) -> watch::Receiver<Health> {
+        self.health.subscribe()
+    }
+
+    pub fn set_health(&self, h: Health) {
+        self.health.send_replace(h);
+    }
+
+    pub fn registry(&self) -> &Registry {
+        &self.registry
+    }
+
+    /// Requests currently being served.
+    pub fn inflight(&self) -> usize {
+        self.inflight.load(Ordering::Relaxed)
+    }
+
+    /// Registers a scene against a served model.
+    pub async fn register(&self, call: RegisterCall) -> Result<RegisterReply, ServiceError> {
+        match self.health() {
+            Health::Serving => {}
+            Health::Starting => return Err(ServiceError::Unavailable("starting up".into())),
+            Health::Draining => return Err(ServiceError::Unavailable("shutting down".into())),
+        }
+        // Fail fast when full: a queue of waiting clients helps nobody on a robot cell.
+        let _permit =
+            Arc::clone(&self.admission).try_acquire_owned().map_err(|_| ServiceError::Overloaded {
+                reason: format!("{} requests in flight", self.config.max_concurrent_requests),
+                retry_after: Duration::from_secs(1),
+            })?;
+        let _inflight = InflightGuard::new(&self.inflight);
+        let served = self.registry.get_ready(&call.model_id)?;
+        let deadline = call.deadline.unwrap_or_else(|| Instant::now() + self.config.default_timeout);
+        let opts = RegisterOptions {
+            max_instances: call
+                .max_instances
+                .filter(|&n| n > 0)
+                .unwrap_or(self.config.defaults.max_instances),
+            min_confidence: call.min_confidence.unwrap_or(self.config.defaults.min_confidence),
+            ..self.config.defaults
+        };
+        if !(0.0..=1.0).contains(&opts.min_confidence) {
+            return Err(ServiceError::InvalidArgument(format!(
+                "min_confidence must be in [0, 1], got {}",
+                opts.min_confidence
+            )));
+        }
+        let runner = QueuedRunner::new(&self.scheduler, deadline);
+        let t0 = Instant::now();
+        let scene = runner
+            .scene(
+                SceneWork::Prepare {
+                    input: call.scene.clone(),
+                    model: Arc::clone(&served.model),
+                    remove_planes: opts.remove_planes,
+                },
+                call.scene.approx_points(),
+            )
+            .await?;
+        let SceneOut::Prepared(scene) = scene else { unreachable!("prepare yields a scene") };
+        let prepare_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let mut registration = register_staged(&runner, scene, Arc::clone(&served.model), &opts).await?;
+        // Stage times are wall times; the waits for a worker go to `queue` instead.
+        let w = runner.waits();
+        let t = &mut registration.timing;
+        t.queue = w.total();
+        t.preprocess = (t.preprocess + prepare_ms - w.preprocess).max(0.0);
+        t.focus = (t.focus - w.focus).max(0.0);
+        t.matching = (t.matching - w.matching).max(0.0);
+        t.total += prepare_ms;
+        for (stage, ms) in [
+            ("queue", t.queue),
+            ("preprocess", t.preprocess),
+            ("focus", t.focus),
+            ("match", t.matching),
+            ("refine", t.refine),
+        ] {
+            metrics::stage(stage, ms);
+        }
+        metrics::instances_returned(registration.instances.len());
+        Ok(RegisterReply { registration, model_id: call.model_id, model_version: served.meta.version })
+    }
+
+    /// Stores an upload as a new version and prepares its features in the background.
+    pub async fn upload_model(
+        &self,
+        id: String,
+        bytes: bytes::Bytes,
+        format: Option<Format>,
+    ) -> Result<ModelView, ServiceError> {
+        if self.health() == Health::Draining {
+            return Err(ServiceError::Unavailable("shutting down".into()));
+        }
+        let registry = Arc::clone(&self.registry);
+        let (view, task) = tokio::task::spawn_blocking(move || registry.begin_upload(&id, &bytes, format))
+            .await
+            .map_err(|e| ServiceError::Internal(format!("upload task: {e}")))??;
+        let registry = Arc::clone(&self.registry);
+        tokio::task::spawn_blocking(move || {
+            registry.complete(task);
+            publish_model_counts(&registry);
+        });
+        publish_model_counts(&self.registry);
+        Ok(view)
+    }
+
+    pub fn list_models(&self) -> Vec<ModelView> {
+        self.registry.list()
+    }
+
+    pub fn get_model(&self, id: &str) -> Result<ModelView, ServiceError> {
+        self.registry.get(id)
+    }
+
+    pub async fn delete_model(&self, id: String) -> Result<(), ServiceError> {
+        let registry = Arc::clone(&self.registry);
+        tokio::task::spawn_blocking(move || registry.delete(&id))
+            .await
+            .map_err(|e| ServiceError::Internal(format!("delete task: {e}")))??;
+        publish_model_counts(&self.registry);
+        Ok(())
+    }
+
+    /// Runs one registration of a built-in part through every queue and worker, so that the
+    /// first real request does not pay for cold caches, and a broken build fails at start.
+    pub async fn warm_up(&self) -> Result<(), ServiceError> {
+        let (model, points) = tokio::task::spawn_blocking(|| {
+            let mesh = crate::synth::shapes::builtin("nut").expect("built-in part");
+            let scene = crate::synth::scene::quick_scene(&mesh, 4, 1);
+            let model = PreparedModel::prepare(&mesh, &crate::model::PrepareParams::default());
+            (model, scene.scan.points)
+        })
+        .await
+        .map_err(|e| ServiceError::Internal(format!("warm-up: {e}")))?;
+        let model = Arc::new(model.map_err(|e| ServiceError::Internal(format!("warm-up model: {e}")))?);
+        let runner = QueuedRunner::new(&self.scheduler, Instant::now() + Duration::from_secs(120));
+        let input = SceneInput::XyzF32(super::scene_input::pack_xyz_f32(&points).into());
+        let n = input.approx_points();
+        let SceneOut::Prepared(scene) = runner
+            .scene(SceneWork::Prepare { input, model: Arc::clone(&model), remove_planes: true }, n)
+            .await?
+        else {
+            unreachable!("prepare yields a scene")
+        };
+        let r = register_staged(&runner, scene, model, &self.config.defaults).await?;
+        tracing::info!(instances = r.instances.len(), ms = r.timing.total, "warm-up registration done");
+        Ok(())
+    }
+}
+
+/// Updates the model-count gauges.
+pub fn publish_model_counts(registry: &Registry) {
+    for (state, n) in registry.counts() {
+        metrics::models(state, n);
+    }
+}
+
+struct InflightGuard<'a>(&'a AtomicUsize);
+
+impl<'a> InflightGuard<'a> {
+    fn new(c: &'a AtomicUsize) -> Self {
+        metrics::inflight(c.fetch_add(1, Ordering::AcqRel) + 1);
+        Self(c)
+    }
+}
+
+impl Drop for InflightGuard<'_> {
+    fn drop(&mut self) {
+        metrics::inflight(self.0.fetch_sub(1, Ordering::AcqRel) - 1);
+    }
+}
+
+/// Time a request's work waited for a worker, per stage (ms). For the fanned-out matching
+/// stage it is the wait until the first of its jobs started: proposals waiting behind other
+/// proposals of the same request are that request's own work, not queueing.
+#[derive(Debug, Clone, Copy, Default)]
+struct QueueWaits {
+    preprocess: f64,
+    focus: f64,
+    matching: f64,
+}
+
+impl QueueWaits {
+    fn total(&self) -> f64 {
+        self.preprocess + self.focus + self.matching
+    }
+}
+
+/// Runs the pipeline's work items through the scheduler's queues, within one deadline, and
+/// records how long they waited.
+struct QueuedRunner<'a> {
+    scheduler: &'a Scheduler,
+    deadline: Instant,
+    waits: Mutex<QueueWaits>,
+}
+
+impl QueuedRunner<'_> {
+    fn new(scheduler: &Scheduler, deadline: Instant) -> QueuedRunner<'_> {
+        QueuedRunner { scheduler, deadline, waits: Mutex::new(QueueWaits::default()) }
+    }
+
+    async fn wait<R>(
+        &self,
+        rx: oneshot::Receiver<Result<Done<R>, ServiceError>>,
+    ) -> Result<Done<R>, ServiceError> {
+        tokio::time::timeout_at(self.deadline.into(), rx)
+            .await
+            .map_err(|_| ServiceError::DeadlineExceeded("while registering".into()))?
+            .map_err(|_| ServiceError::Unavailable("the worker pool stopped".into()))?
+    }
+
+    async fn scene(&self, work: SceneWork, cost: usize) -> Result<SceneOut, ServiceError> {
+        let focus = matches!(work, SceneWork::Focus(_));
+        let rx = self.scheduler.submit_scene(work, cost, Some(self.deadline))?;
+        let done = self.wait(rx).await?;
+        let ms = done.queue_wait.as_secs_f64() * 1e3;
+        let mut w = self.waits.lock().expect("queue wait lock");
+        if focus {
+            w.focus += ms
+        } else {
+            w.preprocess += ms
+        }
+        Ok(done.value)
+    }
+
+    fn waits(&self) -> QueueWaits {
+        *self.waits.lock().expect("queue wait lock")
+    }
+}
+
+impl StageRunner for QueuedRunner<'_> {
+    type Error = ServiceError;
+
+    async fn focus(&self, job: FocusJob) -> Result<FocusOutput, ServiceError> {
+        let cost = job.scene.coarse.len();
+        match self.scene(SceneWork::Focus(job), cost).await? {
+            SceneOut::Focused(out) => Ok(out),
+            _ => unreachable!("focus yields centers"),
+        }
+    }
+
+    async fn reduce(&self, job: ReduceJob) -> Result<Arc<SceneData>, ServiceError> {
+        let cost = job.full.fine.len();
+        match self.scene(SceneWork::Reduce(job), cost).await? {
+            SceneOut::Reduced(s) => Ok(s),
+            _ => unreachable!("reduce yields a scene"),
+        }
+    }
+
+    async fn match_proposals(&self, jobs: Vec<MatchJob>) -> Result<Vec<MatchOutcome>, ServiceError> {
+        // Fan out: every proposal is its own item, so they spread over the workers and batch
+        // with other requests' proposals.
+        let receivers: Vec<_> = jobs
+            .into_iter()
+            .map(|j| self.scheduler.submit_match(j, Some(self.deadline)))
+            .collect::<Result<_, _>>()?;
+        let mut out = Vec::with_capacity(receivers.len());
+        let mut first_start = f64::INFINITY;
+        for rx in receivers {
+            let done = self.wait(rx).await?;
+            first_start = first_start.min(done.queue_wait.as_secs_f64() * 1e3);
+            out.push(done.value);
+        }
+        if first_start.is_finite() {
+            self.waits.lock().expect("queue wait lock").matching += first_start;
+        }
+        Ok(out)
+    }
+}

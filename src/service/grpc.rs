@@ -1,0 +1,303 @@
+//! gRPC adapter: `focusreg.v1.RegistrationService` over the dispatcher, plus the conversions
+//! between protobuf messages and internal types. Health and reflection are wired in
+//! [`super::server`].
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use bytes::{Bytes, BytesMut};
+use tokio_stream::StreamExt;
+use tonic::{Request, Response, Status, Streaming};
+
+use super::dispatcher::{Dispatcher, RegisterCall, RegisterReply};
+use super::error::ServiceError;
+use super::metrics;
+use super::proto::registration_service_server::RegistrationService;
+use super::proto::{self, register_chunk, register_request, upload_model_chunk};
+use super::registry::ModelView;
+use super::scene_input::SceneInput;
+use crate::cloud::Format;
+
+/// The service implementation.
+pub struct GrpcApi {
+    pub dispatcher: Arc<Dispatcher>,
+    /// Largest streamed scene or model, in bytes (unary messages are bounded by tonic).
+    pub max_stream_bytes: usize,
+}
+
+/// Parses a `grpc-timeout` header value (`<digits><unit>`, unit one of H M S m u n).
+pub fn parse_grpc_timeout(v: &str) -> Option<Duration> {
+    let (num, unit) = v.split_at(v.len().checked_sub(1)?);
+    if num.is_empty() || num.len() > 8 || !num.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let n: u64 = num.parse().ok()?;
+    Some(match unit {
+        "H" => Duration::from_secs(n * 3600),
+        "M" => Duration::from_secs(n * 60),
+        "S" => Duration::from_secs(n),
+        "m" => Duration::from_millis(n),
+        "u" => Duration::from_micros(n),
+        "n" => Duration::from_nanos(n),
+        _ => return None,
+    })
+}
+
+fn deadline_of<T>(req: &Request<T>) -> Option<Instant> {
+    req.metadata()
+        .get("grpc-timeout")
+        .and_then(|v| v.to_str().ok())
+        .and_then(parse_grpc_timeout)
+        .map(|d| Instant::now() + d)
+}
+
+/// Records the request metrics of an RPC's outcome.
+fn observe<T>(rpc: &'static str, t0: Instant, r: Result<T, ServiceError>) -> Result<T, Status> {
+    let code = match &r {
+        Ok(_) => "ok",
+        Err(e) => {
+            metrics::error(e.kind());
+            e.kind()
+        }
+    };
+    metrics::request(rpc, code, t0.elapsed());
+    r.map_err(Status::from)
+}
+
+fn options(o: Option<proto::RegisterOptions>) -> Result<(Option<usize>, Option<f64>), ServiceError> {
+    let o = o.unwrap_or_default();
+    match proto::Method::try_from(o.method) {
+        Ok(proto::Method::Unspecified | proto::Method::Geometric) => {}
+        Err(_) => return Err(ServiceError::InvalidArgument(format!("unknown method {}", o.method))),
+    }
+    let max = (o.max_instances > 0).then_some(o.max_instances as usize);
+    Ok((max, o.min_confidence))
+}
+
+fn reply(r: RegisterReply) -> proto::RegisterResponse {
+    let t = &r.registration.timing;
+    proto::RegisterResponse {
+        instances: r
+            .registration
+            .instances
+            .iter()
+            .map(|i| {
+                let q = i.pose.rotation;
+                let tr = i.pose.translation.vector;
+                proto::Instance {
+                    pose: crate::geometry::transform::pose_to_row_major(&i.pose).to_vec(),
+                    rotation: Some(proto::Quaternion { w: q.w, x: q.i, y: q.j, z: q.k }),
+                    translation: Some(proto::Vec3 { x: tr.x, y: tr.y, z: tr.z }),
+                    confidence: i.confidence,
+                    center: Some(proto::Vec3 { x: i.center.x, y: i.center.y, z: i.center.z }),
+                    inlier_ratio: i.inlier_ratio,
+                }
+            })
+            .collect(),
+        timing: Some(proto::Timing {
+            queue_ms: t.queue,
+            preprocess_ms: t.preprocess,
+            focus_ms: t.focus,
+            match_ms: t.matching,
+            refine_ms: t.refine,
+            total_ms: t.total,
+        }),
+        model_id: r.model_id,
+        model_version: r.model_version,
+    }
+}
+
+/// A registry view as the protobuf message.
+pub fn model_info(v: &ModelView) -> proto::ModelInfo {
+    let status = match v.status.as_str() {
+        "pending" => proto::ModelStatus::Pending,
+        "ready" => proto::ModelStatus::Ready,
+        "failed" => proto::ModelStatus::Failed,
+        _ => proto::ModelStatus::Unspecified,
+    };
+    proto::ModelInfo {
+        id: v.id.clone(),
+        version: v.version,
+        status: status as i32,
+        error: v.error.clone().unwrap_or_default(),
+        diameter_m: v.diameter_m.unwrap_or(0.0),
+        voxel_size_m: v.voxel_size_m.unwrap_or(0.0),
+        num_vertices: v.num_vertices,
+        num_faces: v.num_faces,
+        num_samples: v.num_samples.unwrap_or(0),
+        feature_version: v.feature_version,
+        created: v.created.clone(),
+        pending_version: v.pending_version,
+        source_format: v.source_format.clone(),
+    }
+}
+
+/// Concatenates a stream's data chunks after its header, refusing more than `limit` bytes.
+async fn collect<M, H>(
+    mut stream: Streaming<M>,
+    limit: usize,
+    split: impl Fn(M) -> Option<Result<H, Bytes>>,
+) -> Result<(H, Bytes), ServiceError> {
+    let first = stream
+        .next()
+        .await
+        .ok_or_else(|| ServiceError::InvalidArgument("empty stream: send a header first".into()))?
+        .map_err(|s| ServiceError::InvalidArgument(format!("stream error: {}", s.message())))?;
+    let header = match split(first) {
+        Some(Ok(h)) => h,
+        _ => return Err(ServiceError::InvalidArgument("the first message must be the header".into())),
+    };
+    let mut buf = BytesMut::new();
+    while let Some(msg) = stream.next().await {
+        let msg = msg.map_err(|s| ServiceError::InvalidArgument(format!("stream error: {}", s.message())))?;
+        match split(msg) {
+            Some(Err(data)) => {
+                if buf.len() + data.len() > limit {
+                    return Err(ServiceError::TooLarge {
+                        what: "streamed payload".into(),
+                        size: (buf.len() + data.len()) as u64,
+                        limit: limit as u64,
+                    });
+                }
+                buf.extend_from_slice(&data);
+            }
+            Some(Ok(_)) => return Err(ServiceError::InvalidArgument("a second header in the stream".into())),
+            None => return Err(ServiceError::InvalidArgument("a message without content".into())),
+        }
+    }
+    Ok((header, buf.freeze()))
+}
+
+#[tonic::async_trait]
+impl RegistrationService for GrpcApi {
+    async fn register(
+        &self,
+        req: Request<proto::RegisterRequest>,
+    ) -> Result<Response<proto::RegisterResponse>, Status> {
+        let t0 = Instant::now();
+        let deadline = deadline_of(&req);
+        let r = async {
+            let m = req.into_inner();
+            let scene = match m.scene {
+                Some(register_request::Scene::XyzF32(b)) => SceneInput::XyzF32(b),
+                Some(register_request::Scene::File(b)) => SceneInput::File(b),
+                None => return Err(ServiceError::InvalidArgument("no scene: set xyz_f32 or file".into())),
+            };
+            let (max_instances, min_confidence) = options(m.options)?;
+            let call = RegisterCall { model_id: m.model_id, scene, max_instances, min_confidence, deadline };
+            self.dispatcher.register(call).await.map(reply)
+        }
+        .await;
+        observe("Register", t0, r).map(Response::new)
+    }
+
+    async fn register_stream(
+        &self,
+        req: Request<Streaming<proto::RegisterChunk>>,
+    ) -> Result<Response<proto::RegisterResponse>, Status> {
+        let t0 = Instant::now();
+        let deadline = deadline_of(&req);
+        let r = async {
+            let (header, data) =
+                collect(req.into_inner(), self.max_stream_bytes, |m: proto::RegisterChunk| {
+                    m.part.map(|p| match p {
+                        register_chunk::Part::Header(h) => Ok(h),
+                        register_chunk::Part::Data(d) => Err(d),
+                    })
+                })
+                .await?;
+            let scene = match proto::SceneEncoding::try_from(header.encoding) {
+                Ok(proto::SceneEncoding::Unspecified | proto::SceneEncoding::XyzF32) => {
+                    SceneInput::XyzF32(data)
+                }
+                Ok(proto::SceneEncoding::File) => SceneInput::File(data),
+                Err(_) => {
+                    return Err(ServiceError::InvalidArgument(format!(
+                        "unknown encoding {}",
+                        header.encoding
+                    )));
+                }
+            };
+            let (max_instances, min_confidence) = options(header.options)?;
+            let call =
+                RegisterCall { model_id: header.model_id, scene, max_instances, min_confidence, deadline };
+            self.dispatcher.register(call).await.map(reply)
+        }
+        .await;
+        observe("RegisterStream", t0, r).map(Response::new)
+    }
+
+    async fn list_models(
+        &self,
+        _: Request<proto::ListModelsRequest>,
+    ) -> Result<Response<proto::ListModelsResponse>, Status> {
+        let t0 = Instant::now();
+        let models = self.dispatcher.list_models().iter().map(model_info).collect();
+        observe("ListModels", t0, Ok(proto::ListModelsResponse { models })).map(Response::new)
+    }
+
+    async fn get_model(
+        &self,
+        req: Request<proto::GetModelRequest>,
+    ) -> Result<Response<proto::ModelInfo>, Status> {
+        let t0 = Instant::now();
+        let r = self.dispatcher.get_model(&req.into_inner().id).map(|v| model_info(&v));
+        observe("GetModel", t0, r).map(Response::new)
+    }
+
+    async fn delete_model(
+        &self,
+        req: Request<proto::DeleteModelRequest>,
+    ) -> Result<Response<proto::DeleteModelResponse>, Status> {
+        let t0 = Instant::now();
+        let r = self
+            .dispatcher
+            .delete_model(req.into_inner().id)
+            .await
+            .map(|_| proto::DeleteModelResponse { deleted: true });
+        observe("DeleteModel", t0, r).map(Response::new)
+    }
+
+    async fn upload_model(
+        &self,
+        req: Request<Streaming<proto::UploadModelChunk>>,
+    ) -> Result<Response<proto::ModelInfo>, Status> {
+        let t0 = Instant::now();
+        let r = async {
+            let (header, data) =
+                collect(req.into_inner(), self.max_stream_bytes, |m: proto::UploadModelChunk| {
+                    m.part.map(|p| match p {
+                        upload_model_chunk::Part::Header(h) => Ok(h),
+                        upload_model_chunk::Part::Data(d) => Err(d),
+                    })
+                })
+                .await?;
+            let format =
+                match header.format.as_str() {
+                    "" => None,
+                    f => Some(Format::from_extension(f).ok_or_else(|| {
+                        ServiceError::InvalidArgument(format!("unknown model format {f:?}"))
+                    })?),
+                };
+            self.dispatcher.upload_model(header.id, data, format).await.map(|v| model_info(&v))
+        }
+        .await;
+        observe("UploadModel", t0, r).map(Response::new)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grpc_timeout_values() {
+        assert_eq!(parse_grpc_timeout("5S"), Some(Duration::from_secs(5)));
+        assert_eq!(parse_grpc_timeout("250m"), Some(Duration::from_millis(250)));
+        assert_eq!(parse_grpc_timeout("1H"), Some(Duration::from_secs(3600)));
+        assert_eq!(parse_grpc_timeout("10n"), Some(Duration::from_nanos(10)));
+        for bad in ["", "S", "5", "5x", "-5S", "123456789S", "1.5S"] {
+            assert_eq!(parse_grpc_timeout(bad), None, "{bad}");
+        }
+    }
+}

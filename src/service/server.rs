@@ -1,0 +1,186 @@
+//! Start-up and shutdown of the service: registry load, workers, both listeners, health, and
+//! a graceful drain.
+//!
+//! Order at start: bind both ports (so clients see the process is there) with health
+//! NOT_SERVING, load the registry, start the workers, run a warm-up registration, then SERVING.
+//! On SIGTERM / Ctrl-C: NOT_SERVING (readiness off, so load balancers stop sending), stop
+//! accepting, let requests in flight finish within the drain bound, stop the workers.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic_health::ServingStatus;
+
+use super::config::ServeConfig;
+use super::dispatcher::{DispatchConfig, Dispatcher, Health, publish_model_counts};
+use super::grpc::GrpcApi;
+use super::http::{HttpState, router};
+use super::metrics;
+use super::proto::registration_service_server::RegistrationServiceServer;
+use super::registry::Registry;
+use super::scheduler::Scheduler;
+use super::store::FsStore;
+use crate::model::PrepareParams;
+use crate::pipeline::{Pipeline, RegisterOptions};
+
+/// The gRPC service name health reports on.
+const SERVICE_NAME: &str = "focusreg.v1.RegistrationService";
+
+/// Addresses actually bound (ports may have been 0).
+#[derive(Debug, Clone, Copy)]
+pub struct Bound {
+    pub http: SocketAddr,
+    pub grpc: SocketAddr,
+}
+
+/// Runs until `shutdown` resolves (or SIGTERM / Ctrl-C when it is `None`). `on_bound` is called
+/// once both listeners are bound.
+pub async fn serve(
+    cfg: ServeConfig,
+    shutdown: Option<tokio::sync::oneshot::Receiver<()>>,
+    on_bound: impl FnOnce(Bound),
+) -> anyhow::Result<()> {
+    metrics::install();
+    metrics::register_all();
+    let http_listener = TcpListener::bind(cfg.http_addr).await?;
+    let grpc_listener = TcpListener::bind(cfg.grpc_addr).await?;
+    let bound = Bound { http: http_listener.local_addr()?, grpc: grpc_listener.local_addr()? };
+
+    let (reporter, health_service) = tonic_health::server::health_reporter();
+    reporter.set_service_status("", ServingStatus::NotServing).await;
+    reporter.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
+
+    let store =
+        FsStore::open(&cfg.data_dir).map_err(|e| anyhow::anyhow!("opening the data directory: {e}"))?;
+    let (registry, tasks) = Registry::open(Arc::new(store), cfg.registry_limits(), PrepareParams::default())
+        .map_err(|e| anyhow::anyhow!("loading the registry: {e}"))?;
+    let registry = Arc::new(registry);
+    tracing::info!(models = registry.list().len(), resumed = tasks.len(), data_dir = %cfg.data_dir.display(), "registry loaded");
+    publish_model_counts(&registry);
+    for task in tasks {
+        let r = Arc::clone(&registry);
+        tokio::task::spawn_blocking(move || {
+            r.complete(task);
+            publish_model_counts(&r);
+        });
+    }
+    let scheduler = Arc::new(Scheduler::start(Arc::new(Pipeline::geometric()), cfg.scheduler()));
+    let dispatcher = Arc::new(Dispatcher::new(
+        registry,
+        Arc::clone(&scheduler),
+        DispatchConfig {
+            max_concurrent_requests: cfg.max_concurrent_requests,
+            default_timeout: cfg.default_timeout(),
+            defaults: RegisterOptions::default(),
+        },
+    ));
+
+    // Health follows the dispatcher's state, for gRPC clients and the HTTP probes alike.
+    let mut health_rx = dispatcher.watch_health();
+    let health_task = tokio::spawn(async move {
+        loop {
+            let status = match *health_rx.borrow_and_update() {
+                Health::Serving => ServingStatus::Serving,
+                Health::Starting | Health::Draining => ServingStatus::NotServing,
+            };
+            reporter.set_service_status("", status).await;
+            reporter.set_service_status(SERVICE_NAME, status).await;
+            if health_rx.changed().await.is_err() {
+                break;
+            }
+        }
+    });
+
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let stopped = |mut rx: watch::Receiver<bool>| async move {
+        let _ = rx.wait_for(|s| *s).await;
+    };
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(super::proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let api = RegistrationServiceServer::new(GrpcApi {
+        dispatcher: Arc::clone(&dispatcher),
+        max_stream_bytes: cfg.max_request_bytes.max(cfg.max_upload_bytes),
+    })
+    .max_decoding_message_size(cfg.max_request_bytes)
+    .max_encoding_message_size(cfg.max_request_bytes);
+    let grpc = tonic::transport::Server::builder()
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(api)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), stopped(stop_rx.clone()));
+    let http = axum::serve(
+        http_listener,
+        router(HttpState { dispatcher: Arc::clone(&dispatcher) }, cfg.max_request_bytes),
+    )
+    .with_graceful_shutdown(stopped(stop_rx.clone()));
+    let grpc_task = tokio::spawn(grpc);
+    let http_task = tokio::spawn(async move { http.await });
+    on_bound(bound);
+    tracing::info!(http = %bound.http, grpc = %bound.grpc, workers = cfg.workers(), "listening");
+
+    let warm = dispatcher.warm_up();
+    tokio::select! {
+        r = warm => r.map_err(|e| anyhow::anyhow!("warm-up failed: {e}"))?,
+        _ = shutdown_signal(None) => {}
+    }
+    dispatcher.set_health(Health::Serving);
+    tracing::info!("ready");
+
+    shutdown_signal(shutdown).await;
+    tracing::info!(inflight = dispatcher.inflight(), "shutting down: draining");
+    dispatcher.set_health(Health::Draining);
+    let _ = stop_tx.send(true);
+    let drain = Duration::from_secs(cfg.drain_timeout_s);
+    let drained = tokio::time::timeout(drain, async {
+        let _ = grpc_task.await;
+        let _ = http_task.await;
+    })
+    .await;
+    if drained.is_err() {
+        tracing::warn!(inflight = dispatcher.inflight(), "drain timeout: exiting with requests in flight");
+    }
+    health_task.abort();
+    drop(dispatcher);
+    if let Ok(s) = Arc::try_unwrap(scheduler) {
+        tokio::task::spawn_blocking(move || s.shutdown()).await?;
+    }
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// Resolves on the given channel, or on SIGTERM / Ctrl-C.
+async fn shutdown_signal(rx: Option<tokio::sync::oneshot::Receiver<()>>) {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    let chan = async {
+        match rx {
+            Some(rx) => {
+                let _ = rx.await;
+            }
+            None => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! {
+        _ = ctrl_c => {}
+        _ = term => {}
+        _ = chan => {}
+    }
+}
