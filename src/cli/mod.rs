@@ -6,6 +6,7 @@ mod bench_kernels;
 mod client;
 mod common;
 mod eval;
+mod load;
 mod register;
 mod serve;
 mod synth;
@@ -26,6 +27,8 @@ enum Command {
     Serve(focusreg::service::config::ServeConfig),
     /// Upload models to / register scenes with a running server (gRPC).
     Client(client::Args),
+    /// Bounded gRPC load against a running server: closed-loop sweep or open-loop rate.
+    Load(load::Args),
     /// Register a CAD model in one scene and print every instance's pose as JSON.
     Register(register::Args),
     /// Register every scene of a bench set, write predictions, report times and scores.
@@ -56,6 +59,7 @@ pub fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Serve(cfg) => serve::run(cfg),
         Command::Client(a) => client::run(a),
+        Command::Load(a) => load::run(a),
         Command::Register(a) => register::run(a),
         Command::Bench(a) => bench::run(a),
         Command::BenchKernels(a) => bench_kernels::run(a),

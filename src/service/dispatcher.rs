@@ -153,7 +153,14 @@ impl Dispatcher {
         t.queue = w.total();
         t.preprocess = (t.preprocess + prepare_ms - w.preprocess).max(0.0);
         t.focus = (t.focus - w.focus).max(0.0);
-        t.matching = (t.matching - w.matching).max(0.0);
+        // The matching stage's wall time was split between matching and refinement by their
+        // work; take the wait out of both in the same proportion.
+        let mr = t.matching + t.refine;
+        if mr > 0.0 {
+            let keep = ((mr - w.matching) / mr).max(0.0);
+            t.matching *= keep;
+            t.refine *= keep;
+        }
         t.total += prepare_ms;
         for (stage, ms) in [
             ("queue", t.queue),
