@@ -32,6 +32,9 @@ pub struct Args {
     /// Only these scenes (comma separated names).
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
+    /// Keep every K-th scene point (1 = all): for measuring how time grows with scene size.
+    #[arg(long, default_value_t = 1)]
+    subsample: usize,
     /// Also write the summary (times, scores) as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -44,6 +47,7 @@ struct SceneRun {
     object: String,
     total_ms: f64,
     load_ms: f64,
+    points: usize,
     instances: usize,
     centers: Vec<(Point3<f64>, f64)>,
 }
@@ -80,8 +84,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         let model = &models[object];
         let t = Instant::now();
-        let scan =
+        let mut scan =
             read_cloud(&entry.cloud_path(), &read).with_context(|| format!("reading {}", entry.name))?;
+        if args.subsample > 1 {
+            scan.points = scan.points.into_iter().step_by(args.subsample).collect();
+        }
+        let num_points = scan.len();
         let load_ms = t.elapsed().as_secs_f64() * 1e3;
         let result = pipeline
             .register(&scan, model, &options)
@@ -102,6 +110,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             object: object.to_string(),
             total_ms: result.timing.total,
             load_ms,
+            points: num_points,
             instances: result.instances.len(),
             centers: result.centers.iter().map(|c| (c.position, c.score)).collect(),
         });
@@ -111,8 +120,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     times.sort_by(f64::total_cmp);
     let q = |f: f64| times[((times.len() - 1) as f64 * f).round() as usize];
     let load: f64 = runs.iter().map(|r| r.load_ms).sum::<f64>() / runs.len() as f64;
+    let mean_points = runs.iter().map(|r| r.points).sum::<usize>() / runs.len();
     println!(
-        "{} scenes, {} instances returned; time per scene: median {:.0} ms, p90 {:.0} ms, max {:.0} ms (file load {:.1} ms mean, not included)",
+        "{} scenes ({mean_points} points on average), {} instances returned; time per scene: median {:.0} ms, p90 {:.0} ms, max {:.0} ms (file load {:.1} ms mean, not included)",
         runs.len(),
         runs.iter().map(|r| r.instances).sum::<usize>(),
         q(0.5),
@@ -123,6 +133,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut summary = serde_json::json!({
         "scenes": runs.len(),
         "time_ms": {"median": q(0.5), "p90": q(0.9), "max": q(1.0)},
+        "mean_points": mean_points,
         "per_scene_ms": runs.iter().map(|r| (r.name.clone(), r.total_ms)).collect::<BTreeMap<_, _>>(),
     });
     // Scoring, if the set has ground truth.

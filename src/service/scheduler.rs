@@ -15,6 +15,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crossbeam_channel::{Receiver, Sender, bounded, unbounded};
+use rayon::prelude::*;
 use tokio::sync::oneshot;
 
 use super::error::ServiceError;
@@ -229,18 +230,17 @@ fn worker(
     match_depth: Arc<AtomicUsize>,
     cfg: SchedulerConfig,
 ) {
+    // A batch's items run in parallel on the compute pool, one item per task: coarse-grained
+    // parallelism across items beats the fine-grained parallelism inside a single item, which
+    // is what batching buys on CPU.
     while let Ok(batch) = rx.recv() {
         match batch {
-            Batch::Scene(items) => {
-                for e in items {
-                    run(e, &scene_depth, "scene", |w| scene_work(&pipeline, w, &cfg));
-                }
-            }
-            Batch::Match(items) => {
-                for e in items {
-                    run(e, &match_depth, "match", |j| Ok(pipeline.match_job(&j)));
-                }
-            }
+            Batch::Scene(items) => items
+                .into_par_iter()
+                .for_each(|e| run(e, &scene_depth, "scene", |w| scene_work(&pipeline, w, &cfg))),
+            Batch::Match(items) => items
+                .into_par_iter()
+                .for_each(|e| run(e, &match_depth, "match", |j| Ok(pipeline.match_job(&j)))),
         }
     }
 }
