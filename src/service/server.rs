@@ -46,6 +46,11 @@ pub async fn serve(
 ) -> anyhow::Result<()> {
     metrics::install();
     metrics::register_all();
+    // Listen for the signals from the start, and on one future for the whole life of the
+    // server: a signal during start-up or warm-up must stop it too (a listener created later
+    // would not see a signal that came before it).
+    let stop = shutdown_signal(shutdown);
+    tokio::pin!(stop);
     let http_listener = TcpListener::bind(cfg.http_addr).await?;
     let grpc_listener = TcpListener::bind(cfg.grpc_addr).await?;
     let bound = Bound { http: http_listener.local_addr()?, grpc: grpc_listener.local_addr()? };
@@ -124,15 +129,20 @@ pub async fn serve(
     on_bound(bound);
     tracing::info!(http = %bound.http, grpc = %bound.grpc, workers = cfg.workers(), "listening");
 
-    let warm = dispatcher.warm_up();
-    tokio::select! {
-        r = warm => r.map_err(|e| anyhow::anyhow!("warm-up failed: {e}"))?,
-        _ = shutdown_signal(None) => {}
+    let stopped_early = tokio::select! {
+        r = dispatcher.warm_up() => {
+            r.map_err(|e| anyhow::anyhow!("warm-up failed: {e}"))?;
+            false
+        }
+        _ = &mut stop => true,
+    };
+    if stopped_early {
+        tracing::info!("shutdown requested during warm-up");
+    } else {
+        dispatcher.set_health(Health::Serving);
+        tracing::info!("ready");
+        stop.await;
     }
-    dispatcher.set_health(Health::Serving);
-    tracing::info!("ready");
-
-    shutdown_signal(shutdown).await;
     tracing::info!(inflight = dispatcher.inflight(), "shutting down: draining");
     dispatcher.set_health(Health::Draining);
     let _ = stop_tx.send(true);
@@ -154,33 +164,43 @@ pub async fn serve(
     Ok(())
 }
 
-/// Resolves on the given channel, or on SIGTERM / Ctrl-C.
-async fn shutdown_signal(rx: Option<tokio::sync::oneshot::Receiver<()>>) {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
+/// Resolves on the given channel, or on SIGTERM / Ctrl-C. The signal handlers are installed
+/// when this is called, not when the future is first polled.
+fn shutdown_signal(rx: Option<tokio::sync::oneshot::Receiver<()>>) -> impl Future<Output = ()> {
     #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
+    let (term, int) = {
+        use tokio::signal::unix::{SignalKind, signal};
+        (signal(SignalKind::terminate()).ok(), signal(SignalKind::interrupt()).ok())
     };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    let chan = async {
-        match rx {
-            Some(rx) => {
-                let _ = rx.await;
+    async move {
+        #[cfg(unix)]
+        let (term, ctrl_c) = (recv_or_pending(term), recv_or_pending(int));
+        #[cfg(not(unix))]
+        let (term, ctrl_c) = (std::future::pending::<()>(), async {
+            let _ = tokio::signal::ctrl_c().await;
+        });
+        let chan = async {
+            match rx {
+                Some(rx) => {
+                    let _ = rx.await;
+                }
+                None => std::future::pending::<()>().await,
             }
-            None => std::future::pending::<()>().await,
+        };
+        tokio::select! {
+            _ = ctrl_c => {}
+            _ = term => {}
+            _ = chan => {}
         }
-    };
-    tokio::select! {
-        _ = ctrl_c => {}
-        _ = term => {}
-        _ = chan => {}
+    }
+}
+
+#[cfg(unix)]
+async fn recv_or_pending(s: Option<tokio::signal::unix::Signal>) {
+    match s {
+        Some(mut s) => {
+            s.recv().await;
+        }
+        None => std::future::pending::<()>().await,
     }
 }
