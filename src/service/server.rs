@@ -87,13 +87,24 @@ pub async fn serve(
     // Health follows the dispatcher's state, for gRPC clients and the HTTP probes alike.
     let mut health_rx = dispatcher.watch_health();
     let health_task = tokio::spawn(async move {
+        let mut reporter = reporter;
         loop {
-            let status = match *health_rx.borrow_and_update() {
+            let health = *health_rx.borrow_and_update();
+            let status = match health {
                 Health::Serving => ServingStatus::Serving,
                 Health::Starting | Health::Draining => ServingStatus::NotServing,
             };
             reporter.set_service_status("", status).await;
             reporter.set_service_status(SERVICE_NAME, status).await;
+            if health == Health::Draining {
+                // A `Watch` stream only ends when its service is removed from the reporter; left
+                // open (load balancers keep one per backend) it would hold the graceful shutdown
+                // for the whole drain bound. Watchers get NOT_SERVING, then the end of the
+                // stream; a `Check` from here on answers NOT_FOUND, which is not SERVING either.
+                reporter.clear_service_status("").await;
+                reporter.clear_service_status(SERVICE_NAME).await;
+                break;
+            }
             if health_rx.changed().await.is_err() {
                 break;
             }
