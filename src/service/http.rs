@@ -27,6 +27,8 @@ use crate::geometry::transform::pose_to_row_major;
 #[derive(Clone)]
 pub struct HttpState {
     pub dispatcher: Arc<Dispatcher>,
+    /// Largest scene body of a registration, in bytes.
+    pub max_request_bytes: usize,
 }
 
 /// An error body: `{"error": "...", "kind": "invalid_argument"}`.
@@ -227,7 +229,7 @@ async fn register(
 ) -> Result<Json<RegisterJson>, ApiError> {
     let t0 = Instant::now();
     let r = async {
-        let bytes = body(bytes, "scene", usize::MAX)?;
+        let bytes = body(bytes, "scene", s.max_request_bytes)?;
         let scene = match q.encoding.as_deref() {
             None | Some("file") => SceneInput::File(bytes),
             Some("xyz-f32") => SceneInput::XyzF32(bytes),
@@ -296,10 +298,11 @@ async fn openapi() -> Json<utoipa::openapi::OpenApi> {
     Json(ApiDoc::openapi())
 }
 
-/// The router. Scene bodies are bounded by `max_request_bytes`, uploads by the registry's
-/// upload limit.
-pub fn router(state: HttpState, max_request_bytes: usize) -> Router {
+/// The router. Scene bodies are bounded by `state.max_request_bytes`, uploads by the
+/// registry's upload limit.
+pub fn router(state: HttpState) -> Router {
     let upload_limit = state.dispatcher.registry().limits().max_upload_bytes;
+    let max_request_bytes = state.max_request_bytes;
     Router::new()
         .route("/v1/models", get(list_models))
         .route(

@@ -132,7 +132,7 @@ pub async fn serve(
         .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), stopped(stop_rx.clone()));
     let http = axum::serve(
         http_listener,
-        router(HttpState { dispatcher: Arc::clone(&dispatcher) }, cfg.max_request_bytes),
+        router(HttpState { dispatcher: Arc::clone(&dispatcher), max_request_bytes: cfg.max_request_bytes }),
     )
     .with_graceful_shutdown(stopped(stop_rx.clone()));
     let grpc_task = tokio::spawn(grpc);
