@@ -21,8 +21,11 @@ use crate::cloud::Format;
 /// The service implementation.
 pub struct GrpcApi {
     pub dispatcher: Arc<Dispatcher>,
-    /// Largest streamed scene or model, in bytes (unary messages are bounded by tonic).
-    pub max_stream_bytes: usize,
+    /// Largest scene streamed to `RegisterStream`, in bytes; also the limit tonic applies to
+    /// every message (`max_request_bytes`).
+    pub max_request_bytes: usize,
+    /// Largest model streamed to `UploadModel`, in bytes.
+    pub max_upload_bytes: usize,
 }
 
 /// Parses a `grpc-timeout` header value (`<digits><unit>`, unit one of H M S m u n).
@@ -132,29 +135,46 @@ pub fn model_info(v: &ModelView) -> proto::ModelInfo {
     }
 }
 
-/// Concatenates a stream's data chunks after its header, refusing more than `limit` bytes.
+/// A failed read of a request stream. tonic answers a message over its size limit with
+/// OUT_OF_RANGE; that is a size limit like the others (RESOURCE_EXHAUSTED), not bad input.
+fn stream_error(s: Status, max_message: usize) -> ServiceError {
+    if s.code() == tonic::Code::OutOfRange {
+        ServiceError::TooLarge {
+            what: "stream message".into(),
+            size: (max_message as u64).saturating_add(1),
+            limit: max_message as u64,
+        }
+    } else {
+        ServiceError::InvalidArgument(format!("stream error: {}", s.message()))
+    }
+}
+
+/// Concatenates a stream's data chunks after its header, refusing more than `limit` bytes in
+/// all (`what` names them in the error) and messages over `max_message` bytes.
 async fn collect<M, H>(
     mut stream: Streaming<M>,
     limit: usize,
+    what: &str,
+    max_message: usize,
     split: impl Fn(M) -> Option<Result<H, Bytes>>,
 ) -> Result<(H, Bytes), ServiceError> {
     let first = stream
         .next()
         .await
         .ok_or_else(|| ServiceError::InvalidArgument("empty stream: send a header first".into()))?
-        .map_err(|s| ServiceError::InvalidArgument(format!("stream error: {}", s.message())))?;
+        .map_err(|s| stream_error(s, max_message))?;
     let header = match split(first) {
         Some(Ok(h)) => h,
         _ => return Err(ServiceError::InvalidArgument("the first message must be the header".into())),
     };
     let mut buf = BytesMut::new();
     while let Some(msg) = stream.next().await {
-        let msg = msg.map_err(|s| ServiceError::InvalidArgument(format!("stream error: {}", s.message())))?;
+        let msg = msg.map_err(|s| stream_error(s, max_message))?;
         match split(msg) {
             Some(Err(data)) => {
                 if buf.len() + data.len() > limit {
                     return Err(ServiceError::TooLarge {
-                        what: "streamed payload".into(),
+                        what: what.to_string(),
                         size: (buf.len() + data.len()) as u64,
                         limit: limit as u64,
                     });
@@ -198,14 +218,19 @@ impl RegistrationService for GrpcApi {
         let t0 = Instant::now();
         let deadline = deadline_of(&req);
         let r = async {
-            let (header, data) =
-                collect(req.into_inner(), self.max_stream_bytes, |m: proto::RegisterChunk| {
+            let (header, data) = collect(
+                req.into_inner(),
+                self.max_request_bytes,
+                "streamed scene",
+                self.max_request_bytes,
+                |m: proto::RegisterChunk| {
                     m.part.map(|p| match p {
                         register_chunk::Part::Header(h) => Ok(h),
                         register_chunk::Part::Data(d) => Err(d),
                     })
-                })
-                .await?;
+                },
+            )
+            .await?;
             let scene = match proto::SceneEncoding::try_from(header.encoding) {
                 Ok(proto::SceneEncoding::Unspecified | proto::SceneEncoding::XyzF32) => {
                     SceneInput::XyzF32(data)
@@ -264,14 +289,19 @@ impl RegistrationService for GrpcApi {
     ) -> Result<Response<proto::ModelInfo>, Status> {
         let t0 = Instant::now();
         let r = async {
-            let (header, data) =
-                collect(req.into_inner(), self.max_stream_bytes, |m: proto::UploadModelChunk| {
+            let (header, data) = collect(
+                req.into_inner(),
+                self.max_upload_bytes,
+                "streamed model upload",
+                self.max_request_bytes,
+                |m: proto::UploadModelChunk| {
                     m.part.map(|p| match p {
                         upload_model_chunk::Part::Header(h) => Ok(h),
                         upload_model_chunk::Part::Data(d) => Err(d),
                     })
-                })
-                .await?;
+                },
+            )
+            .await?;
             let format =
                 match header.format.as_str() {
                     "" => None,

@@ -121,7 +121,8 @@ pub async fn serve(
         .build_v1()?;
     let api = RegistrationServiceServer::new(GrpcApi {
         dispatcher: Arc::clone(&dispatcher),
-        max_stream_bytes: cfg.max_request_bytes.max(cfg.max_upload_bytes),
+        max_request_bytes: cfg.max_request_bytes,
+        max_upload_bytes: cfg.max_upload_bytes,
     })
     .max_decoding_message_size(cfg.max_request_bytes)
     .max_encoding_message_size(cfg.max_request_bytes);
