@@ -46,12 +46,121 @@ pub fn parse_grpc_timeout(v: &str) -> Option<Duration> {
     })
 }
 
+/// A call's deadline as [`CallBoundary`] set it when the call arrived; without one (the
+/// service used on its own), from the `grpc-timeout` header, counted from now.
 fn deadline_of<T>(req: &Request<T>) -> Option<Instant> {
+    if let Some(CallDeadline(d)) = req.extensions().get::<CallDeadline>() {
+        return Some(*d);
+    }
     req.metadata()
         .get("grpc-timeout")
         .and_then(|v| v.to_str().ok())
         .and_then(parse_grpc_timeout)
         .map(|d| Instant::now() + d)
+}
+
+/// How much earlier than the client's `grpc-timeout` the service gives up on a call: enough to
+/// come before tonic's own timer for the same header (started microseconds earlier, and
+/// rounded to the same millisecond tick), so that the service's answer is the one sent.
+pub const DEADLINE_MARGIN: Duration = Duration::from_millis(1);
+
+/// The absolute deadline of a call, in the request's extensions.
+#[derive(Debug, Clone, Copy)]
+struct CallDeadline(Instant);
+
+/// Wraps the RegistrationService server (between tonic's transport and the generated server)
+/// and answers, the service's way, two failures that tonic otherwise answers by itself, before
+/// or instead of the handlers, with other codes and without any metrics:
+///
+/// * an expiring `grpc-timeout`: tonic's transport runs its own timer for the header and
+///   answers CANCELLED ("Timeout expired"), dropping the call. Here the deadline is taken when
+///   the call arrives (before its message is read), [`DEADLINE_MARGIN`] ahead of tonic's, and
+///   passed to the handlers; a call still running then is answered DEADLINE_EXCEEDED (504 over
+///   HTTP), like a deadline the dispatcher detects, and counted.
+/// * a unary message over `max_request_bytes`: tonic's decoder answers OUT_OF_RANGE; it is
+///   RESOURCE_EXHAUSTED (413 over HTTP) like every other size limit, and counted. (No
+///   [`ServiceError`] maps to OUT_OF_RANGE, so an answer with that code is tonic's.)
+#[derive(Debug, Clone)]
+pub struct CallBoundary<S> {
+    inner: S,
+}
+
+impl<S> CallBoundary<S> {
+    pub fn new(inner: S) -> Self {
+        Self { inner }
+    }
+}
+
+impl<S: tonic::server::NamedService> tonic::server::NamedService for CallBoundary<S> {
+    const NAME: &'static str = S::NAME;
+}
+
+/// The RPC name of a request path, for metrics.
+fn rpc_name(path: &str) -> &'static str {
+    const RPCS: [&str; 6] =
+        ["Register", "RegisterStream", "ListModels", "GetModel", "DeleteModel", "UploadModel"];
+    let method = path.rsplit('/').next().unwrap_or_default();
+    RPCS.into_iter().find(|r| *r == method).unwrap_or("unknown")
+}
+
+type BoxResponse = std::pin::Pin<
+    Box<
+        dyn Future<Output = Result<axum::http::Response<tonic::body::Body>, std::convert::Infallible>> + Send,
+    >,
+>;
+
+impl<S, B> tonic::codegen::Service<axum::http::Request<B>> for CallBoundary<S>
+where
+    S: tonic::codegen::Service<
+            axum::http::Request<B>,
+            Response = axum::http::Response<tonic::body::Body>,
+            Error = std::convert::Infallible,
+        >,
+    S::Future: Send + 'static,
+{
+    type Response = axum::http::Response<tonic::body::Body>;
+    type Error = std::convert::Infallible;
+    type Future = BoxResponse;
+
+    fn poll_ready(&mut self, cx: &mut std::task::Context<'_>) -> std::task::Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, mut req: axum::http::Request<B>) -> Self::Future {
+        let t0 = Instant::now();
+        let rpc = rpc_name(req.uri().path());
+        let deadline = req
+            .headers()
+            .get("grpc-timeout")
+            .and_then(|v| v.to_str().ok())
+            .and_then(parse_grpc_timeout)
+            .map(|d| t0 + d.saturating_sub(DEADLINE_MARGIN));
+        if let Some(d) = deadline {
+            req.extensions_mut().insert(CallDeadline(d));
+        }
+        let call = self.inner.call(req);
+        Box::pin(async move {
+            let answer = match deadline {
+                None => call.await,
+                Some(d) => match tokio::time::timeout_at(d.into(), call).await {
+                    Ok(answer) => answer,
+                    Err(_) => {
+                        let e = ServiceError::DeadlineExceeded("before the call was answered".into());
+                        let status = observe::<()>(rpc, t0, Err(e)).expect_err("an error");
+                        return Ok(status.into_http());
+                    }
+                },
+            };
+            let mut resp = answer?;
+            if resp.headers().get("grpc-status").is_some_and(|v| v == "11") {
+                let code = tonic::Code::ResourceExhausted as i32;
+                resp.headers_mut().insert("grpc-status", code.into());
+                metrics::error("too_large");
+                metrics::request(rpc, "too_large", t0.elapsed());
+            }
+            Ok(resp)
+        })
+    }
 }
 
 /// Records the request metrics of an RPC's outcome.

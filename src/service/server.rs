@@ -17,7 +17,7 @@ use tonic_health::ServingStatus;
 
 use super::config::ServeConfig;
 use super::dispatcher::{DispatchConfig, Dispatcher, Health, publish_model_counts};
-use super::grpc::GrpcApi;
+use super::grpc::{CallBoundary, GrpcApi};
 use super::http::{HttpState, router};
 use super::metrics;
 use super::proto::registration_service_server::RegistrationServiceServer;
@@ -129,7 +129,7 @@ pub async fn serve(
     let grpc = tonic::transport::Server::builder()
         .add_service(health_service)
         .add_service(reflection)
-        .add_service(api)
+        .add_service(CallBoundary::new(api))
         .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), stopped(stop_rx.clone()));
     let http = axum::serve(
         http_listener,
