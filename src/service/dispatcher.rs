@@ -178,17 +178,23 @@ impl Dispatcher {
         if self.health() == Health::Draining {
             return Err(ServiceError::Unavailable("shutting down".into()));
         }
+        // Storing and preparing run as one blocking task that does not depend on the request:
+        // a request dropped while waiting (client gone, deadline) must not leave a stored
+        // version pending for ever, never prepared and refusing every later upload of the id.
         let registry = Arc::clone(&self.registry);
-        let (view, task) = tokio::task::spawn_blocking(move || registry.begin_upload(&id, &bytes, format))
-            .await
-            .map_err(|e| ServiceError::Internal(format!("upload task: {e}")))??;
-        let registry = Arc::clone(&self.registry);
-        tokio::task::spawn_blocking(move || {
-            registry.complete(task);
-            publish_model_counts(&registry);
+        let (tx, rx) = oneshot::channel();
+        tokio::task::spawn_blocking(move || match registry.begin_upload(&id, &bytes, format) {
+            Ok((view, task)) => {
+                publish_model_counts(&registry);
+                let _ = tx.send(Ok(view));
+                registry.complete(task);
+                publish_model_counts(&registry);
+            }
+            Err(e) => {
+                let _ = tx.send(Err(e));
+            }
         });
-        publish_model_counts(&self.registry);
-        Ok(view)
+        rx.await.map_err(|_| ServiceError::Internal("the upload task ended without an answer".into()))?
     }
 
     pub fn list_models(&self) -> Vec<ModelView> {
@@ -201,11 +207,13 @@ impl Dispatcher {
 
     pub async fn delete_model(&self, id: String) -> Result<(), ServiceError> {
         let registry = Arc::clone(&self.registry);
-        tokio::task::spawn_blocking(move || registry.delete(&id))
-            .await
-            .map_err(|e| ServiceError::Internal(format!("delete task: {e}")))??;
-        publish_model_counts(&self.registry);
-        Ok(())
+        tokio::task::spawn_blocking(move || {
+            let r = registry.delete(&id);
+            publish_model_counts(&registry);
+            r
+        })
+        .await
+        .map_err(|e| ServiceError::Internal(format!("delete task: {e}")))?
     }
 
     /// Runs one registration of a built-in part through every queue and worker, so that the
@@ -352,5 +360,62 @@ impl StageRunner for QueuedRunner<'_> {
             self.waits.lock().expect("queue wait lock").matching += first_start;
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use futures::FutureExt;
+
+    use super::*;
+    use crate::cloud::{StlEncoding, write};
+    use crate::model::PrepareParams;
+    use crate::service::registry::RegistryLimits;
+    use crate::service::scheduler::SchedulerConfig;
+    use crate::service::store::FsStore;
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_upload_whose_request_is_dropped_is_still_prepared() {
+        let dir = tempfile::tempdir().unwrap();
+        let limits = RegistryLimits {
+            max_models: 10,
+            max_upload_bytes: 1 << 20,
+            max_vertices: 100_000,
+            max_faces: 100_000,
+        };
+        let store = Arc::new(FsStore::open(dir.path()).unwrap());
+        let (registry, _) = Registry::open(store, limits, PrepareParams::default()).unwrap();
+        let scheduler = Arc::new(Scheduler::start(
+            Arc::new(crate::pipeline::Pipeline::geometric()),
+            SchedulerConfig {
+                workers: 1,
+                max_batch_size: 1,
+                max_batch_points: 1 << 20,
+                max_batch_wait: Duration::ZERO,
+                max_queue_len: 8,
+                max_scene_points: 1 << 20,
+            },
+        ));
+        let config = DispatchConfig {
+            max_concurrent_requests: 4,
+            default_timeout: Duration::from_secs(30),
+            defaults: RegisterOptions::default(),
+        };
+        let dispatcher = Dispatcher::new(Arc::new(registry), scheduler, config);
+        let mut stl = Vec::new();
+        write::stl(&mut stl, &crate::synth::shapes::builtin("nut").unwrap(), StlEncoding::Binary).unwrap();
+        // Polled once (the work starts), then dropped: the client went away.
+        assert!(dispatcher.upload_model("nut".into(), stl.into(), None).now_or_never().is_none());
+        let t0 = Instant::now();
+        loop {
+            match dispatcher.get_model("nut").map(|v| v.status) {
+                Ok(s) if s == "ready" => break,
+                Ok(s) if s == "pending" => {}
+                Err(ServiceError::NotFound(_)) => {} // not stored yet
+                other => panic!("{other:?}"),
+            }
+            assert!(t0.elapsed() < Duration::from_secs(60), "the dropped upload stayed pending");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
     }
 }
