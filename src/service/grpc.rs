@@ -21,8 +21,11 @@ use crate::cloud::Format;
 /// The service implementation.
 pub struct GrpcApi {
     pub dispatcher: Arc<Dispatcher>,
-    /// Largest streamed scene or model, in bytes (unary messages are bounded by tonic).
-    pub max_stream_bytes: usize,
+    /// Largest scene streamed to `RegisterStream`, in bytes; also the limit tonic applies to
+    /// every message (`max_request_bytes`).
+    pub max_request_bytes: usize,
+    /// Largest model streamed to `UploadModel`, in bytes.
+    pub max_upload_bytes: usize,
 }
 
 /// Parses a `grpc-timeout` header value (`<digits><unit>`, unit one of H M S m u n).
@@ -43,12 +46,121 @@ pub fn parse_grpc_timeout(v: &str) -> Option<Duration> {
     })
 }
 
+/// A call's deadline as [`CallBoundary`] set it when the call arrived; without one (the
+/// service used on its own), from the `grpc-timeout` header, counted from now.
 fn deadline_of<T>(req: &Request<T>) -> Option<Instant> {
+    if let Some(CallDeadline(d)) = req.extensions().get::<CallDeadline>() {
+        return Some(*d);
+    }
     req.metadata()
         .get("grpc-timeout")
         .and_then(|v| v.to_str().ok())
         .and_then(parse_grpc_timeout)
         .map(|d| Instant::now() + d)
+}
+
+/// How much earlier than the client's `grpc-timeout` the service gives up on a call: enough to
+/// come before tonic's own timer for the same header (started microseconds earlier, and
+/// rounded to the same millisecond tick), so that the service's answer is the one sent.
+pub const DEADLINE_MARGIN: Duration = Duration::from_millis(1);
+
+/// The absolute deadline of a call, in the request's extensions.
+#[derive(Debug, Clone, Copy)]
+struct CallDeadline(Instant);
+
+/// Wraps the RegistrationService server (between tonic's transport and the generated server)
+/// and answers, the service's way, two failures that tonic otherwise answers by itself, before
+/// or instead of the handlers, with other codes and without any metrics:
+///
+/// * an expiring `grpc-timeout`: tonic's transport runs its own timer for the header and
+///   answers CANCELLED ("Timeout expired"), dropping the call. Here the deadline is taken when
+///   the call arrives (before its message is read), [`DEADLINE_MARGIN`] ahead of tonic's, and
+///   passed to the handlers; a call still running then is answered DEADLINE_EXCEEDED (504 over
+///   HTTP), like a deadline the dispatcher detects, and counted.
+/// * a unary message over `max_request_bytes`: tonic's decoder answers OUT_OF_RANGE; it is
+///   RESOURCE_EXHAUSTED (413 over HTTP) like every other size limit, and counted. (No
+///   [`ServiceError`] maps to OUT_OF_RANGE, so an answer with that code is tonic's.)
+#[derive(Debug, Clone)]
+pub struct CallBoundary<S> {
+    inner: S,
+}
+
+impl<S> CallBoundary<S> {
+    pub fn new(inner: S) -> Self {
+        Self { inner }
+    }
+}
+
+impl<S: tonic::server::NamedService> tonic::server::NamedService for CallBoundary<S> {
+    const NAME: &'static str = S::NAME;
+}
+
+/// The RPC name of a request path, for metrics.
+fn rpc_name(path: &str) -> &'static str {
+    const RPCS: [&str; 6] =
+        ["Register", "RegisterStream", "ListModels", "GetModel", "DeleteModel", "UploadModel"];
+    let method = path.rsplit('/').next().unwrap_or_default();
+    RPCS.into_iter().find(|r| *r == method).unwrap_or("unknown")
+}
+
+type BoxResponse = std::pin::Pin<
+    Box<
+        dyn Future<Output = Result<axum::http::Response<tonic::body::Body>, std::convert::Infallible>> + Send,
+    >,
+>;
+
+impl<S, B> tonic::codegen::Service<axum::http::Request<B>> for CallBoundary<S>
+where
+    S: tonic::codegen::Service<
+            axum::http::Request<B>,
+            Response = axum::http::Response<tonic::body::Body>,
+            Error = std::convert::Infallible,
+        >,
+    S::Future: Send + 'static,
+{
+    type Response = axum::http::Response<tonic::body::Body>;
+    type Error = std::convert::Infallible;
+    type Future = BoxResponse;
+
+    fn poll_ready(&mut self, cx: &mut std::task::Context<'_>) -> std::task::Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, mut req: axum::http::Request<B>) -> Self::Future {
+        let t0 = Instant::now();
+        let rpc = rpc_name(req.uri().path());
+        let deadline = req
+            .headers()
+            .get("grpc-timeout")
+            .and_then(|v| v.to_str().ok())
+            .and_then(parse_grpc_timeout)
+            .map(|d| t0 + d.saturating_sub(DEADLINE_MARGIN));
+        if let Some(d) = deadline {
+            req.extensions_mut().insert(CallDeadline(d));
+        }
+        let call = self.inner.call(req);
+        Box::pin(async move {
+            let answer = match deadline {
+                None => call.await,
+                Some(d) => match tokio::time::timeout_at(d.into(), call).await {
+                    Ok(answer) => answer,
+                    Err(_) => {
+                        let e = ServiceError::DeadlineExceeded("before the call was answered".into());
+                        let status = observe::<()>(rpc, t0, Err(e)).expect_err("an error");
+                        return Ok(status.into_http());
+                    }
+                },
+            };
+            let mut resp = answer?;
+            if resp.headers().get("grpc-status").is_some_and(|v| v == "11") {
+                let code = tonic::Code::ResourceExhausted as i32;
+                resp.headers_mut().insert("grpc-status", code.into());
+                metrics::error("too_large");
+                metrics::request(rpc, "too_large", t0.elapsed());
+            }
+            Ok(resp)
+        })
+    }
 }
 
 /// Records the request metrics of an RPC's outcome.
@@ -132,29 +244,46 @@ pub fn model_info(v: &ModelView) -> proto::ModelInfo {
     }
 }
 
-/// Concatenates a stream's data chunks after its header, refusing more than `limit` bytes.
+/// A failed read of a request stream. tonic answers a message over its size limit with
+/// OUT_OF_RANGE; that is a size limit like the others (RESOURCE_EXHAUSTED), not bad input.
+fn stream_error(s: Status, max_message: usize) -> ServiceError {
+    if s.code() == tonic::Code::OutOfRange {
+        ServiceError::TooLarge {
+            what: "stream message".into(),
+            size: (max_message as u64).saturating_add(1),
+            limit: max_message as u64,
+        }
+    } else {
+        ServiceError::InvalidArgument(format!("stream error: {}", s.message()))
+    }
+}
+
+/// Concatenates a stream's data chunks after its header, refusing more than `limit` bytes in
+/// all (`what` names them in the error) and messages over `max_message` bytes.
 async fn collect<M, H>(
     mut stream: Streaming<M>,
     limit: usize,
+    what: &str,
+    max_message: usize,
     split: impl Fn(M) -> Option<Result<H, Bytes>>,
 ) -> Result<(H, Bytes), ServiceError> {
     let first = stream
         .next()
         .await
         .ok_or_else(|| ServiceError::InvalidArgument("empty stream: send a header first".into()))?
-        .map_err(|s| ServiceError::InvalidArgument(format!("stream error: {}", s.message())))?;
+        .map_err(|s| stream_error(s, max_message))?;
     let header = match split(first) {
         Some(Ok(h)) => h,
         _ => return Err(ServiceError::InvalidArgument("the first message must be the header".into())),
     };
     let mut buf = BytesMut::new();
     while let Some(msg) = stream.next().await {
-        let msg = msg.map_err(|s| ServiceError::InvalidArgument(format!("stream error: {}", s.message())))?;
+        let msg = msg.map_err(|s| stream_error(s, max_message))?;
         match split(msg) {
             Some(Err(data)) => {
                 if buf.len() + data.len() > limit {
                     return Err(ServiceError::TooLarge {
-                        what: "streamed payload".into(),
+                        what: what.to_string(),
                         size: (buf.len() + data.len()) as u64,
                         limit: limit as u64,
                     });
@@ -198,14 +327,19 @@ impl RegistrationService for GrpcApi {
         let t0 = Instant::now();
         let deadline = deadline_of(&req);
         let r = async {
-            let (header, data) =
-                collect(req.into_inner(), self.max_stream_bytes, |m: proto::RegisterChunk| {
+            let (header, data) = collect(
+                req.into_inner(),
+                self.max_request_bytes,
+                "streamed scene",
+                self.max_request_bytes,
+                |m: proto::RegisterChunk| {
                     m.part.map(|p| match p {
                         register_chunk::Part::Header(h) => Ok(h),
                         register_chunk::Part::Data(d) => Err(d),
                     })
-                })
-                .await?;
+                },
+            )
+            .await?;
             let scene = match proto::SceneEncoding::try_from(header.encoding) {
                 Ok(proto::SceneEncoding::Unspecified | proto::SceneEncoding::XyzF32) => {
                     SceneInput::XyzF32(data)
@@ -264,14 +398,19 @@ impl RegistrationService for GrpcApi {
     ) -> Result<Response<proto::ModelInfo>, Status> {
         let t0 = Instant::now();
         let r = async {
-            let (header, data) =
-                collect(req.into_inner(), self.max_stream_bytes, |m: proto::UploadModelChunk| {
+            let (header, data) = collect(
+                req.into_inner(),
+                self.max_upload_bytes,
+                "streamed model upload",
+                self.max_request_bytes,
+                |m: proto::UploadModelChunk| {
                     m.part.map(|p| match p {
                         upload_model_chunk::Part::Header(h) => Ok(h),
                         upload_model_chunk::Part::Data(d) => Err(d),
                     })
-                })
-                .await?;
+                },
+            )
+            .await?;
             let format =
                 match header.format.as_str() {
                     "" => None,
