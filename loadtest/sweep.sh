@@ -25,7 +25,7 @@ run_one() {
   "$BIN" serve --http-addr 127.0.0.1:0 --grpc-addr 127.0.0.1:0 --data-dir "$data" \
     --max-batch-size "$batch" >"$log" 2>"$log.err" &
   pid=$!
-  trap 'kill $pid 2>/dev/null; rm -rf "$data"' RETURN
+  trap 'kill $pid 2>/dev/null || true; rm -rf "$data"' RETURN
   for _ in $(seq 100); do grep -q "listening" "$log" && break; sleep 0.2; done
   http=$(sed -n 's/.*http=\([^ ]*\).*/\1/p' "$log"); grpc=$(sed -n 's/.*grpc=\([^ ]*\).*/\1/p' "$log")
   for _ in $(seq 300); do curl -sf "http://$http/readyz" >/dev/null && break; sleep 0.2; done

@@ -103,6 +103,7 @@ impl Dispatcher {
     }
 
     /// Registers a scene against a served model.
+    #[tracing::instrument(name = "register", skip_all, fields(model = %call.model_id, scene_bytes = call.scene.len_bytes()))]
     pub async fn register(&self, call: RegisterCall) -> Result<RegisterReply, ServiceError> {
         match self.health() {
             Health::Serving => {}
@@ -172,10 +173,17 @@ impl Dispatcher {
             metrics::stage(stage, ms);
         }
         metrics::instances_returned(registration.instances.len());
+        tracing::info!(
+            instances = registration.instances.len(),
+            total_ms = t.total,
+            queue_ms = t.queue,
+            "registered"
+        );
         Ok(RegisterReply { registration, model_id: call.model_id, model_version: served.meta.version })
     }
 
     /// Stores an upload as a new version and prepares its features in the background.
+    #[tracing::instrument(name = "upload", skip_all, fields(model = %id, bytes = bytes.len()))]
     pub async fn upload_model(
         &self,
         id: String,
@@ -212,6 +220,7 @@ impl Dispatcher {
         self.registry.get(id)
     }
 
+    #[tracing::instrument(name = "delete", skip_all, fields(model = %id))]
     pub async fn delete_model(&self, id: String) -> Result<(), ServiceError> {
         let registry = Arc::clone(&self.registry);
         tokio::task::spawn_blocking(move || {

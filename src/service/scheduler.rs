@@ -66,6 +66,9 @@ struct Entry<T, R> {
     deadline: Option<Instant>,
     enqueued: Instant,
     reply: Reply<R>,
+    /// The requester's span: the worker's stage span is its child, so one request's log lines
+    /// and timings stay together across threads.
+    span: tracing::Span,
 }
 
 /// One queue: its sender, how many items wait in it, and its name for metrics.
@@ -181,7 +184,8 @@ fn submit<T, R>(
     }
     metrics::queue_depth(lane.name, depth);
     let (reply, rx) = oneshot::channel();
-    let entry = Entry { item, cost, deadline, enqueued: Instant::now(), reply };
+    let entry =
+        Entry { item, cost, deadline, enqueued: Instant::now(), reply, span: tracing::Span::current() };
     if lane.tx.send(entry).is_err() {
         lane.depth.fetch_sub(1, Ordering::AcqRel);
         return Err(ServiceError::Unavailable("shutting down".into()));
@@ -276,6 +280,9 @@ fn run<T, R>(
         let _ = e.reply.send(Err(ServiceError::DeadlineExceeded(format!("waiting in the {name} queue"))));
         return;
     }
+    let span =
+        tracing::debug_span!(parent: &e.span, "stage", queue = name, wait_ms = wait.as_secs_f64() * 1e3);
+    let _entered = span.enter();
     let out = match catch_unwind(AssertUnwindSafe(|| f(e.item))) {
         Ok(r) => r.map(|value| Done { value, queue_wait: wait }),
         Err(panic) => {
