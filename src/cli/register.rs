@@ -6,6 +6,7 @@ use anyhow::Context;
 use clap::Args as ClapArgs;
 use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
 use focusreg::model::{PrepareParams, PreparedModel};
+use focusreg::pipeline::overlay::write_overlay;
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
@@ -18,6 +19,10 @@ pub struct Args {
     /// Write the JSON result here instead of standard output.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Also write the scene (grey) plus every placed instance (the model's samples moved by
+    /// its pose, a colour each) as a binary PLY with colours, for MeshLab / CloudCompare.
+    #[arg(long, value_name = "PLY")]
+    overlay: Option<PathBuf>,
     #[command(flatten)]
     opts: super::common::RegisterArgs,
 }
@@ -31,6 +36,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         read_cloud(&args.scene, &read).with_context(|| format!("reading scene {}", args.scene.display()))?;
     let pipeline = args.opts.method.pipeline();
     let result = pipeline.register(&scan, &model, &args.opts.options())?;
+    if let Some(p) = &args.overlay {
+        let poses: Vec<_> = result.instances.iter().map(|i| i.pose).collect();
+        let file = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+        write_overlay(file, &scan, &model.samples, &poses)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
     let json = serde_json::to_string_pretty(&result.to_prediction_file())?;
     match args.out {
         Some(p) => std::fs::write(&p, json + "\n").with_context(|| format!("writing {}", p.display()))?,

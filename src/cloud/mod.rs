@@ -234,7 +234,9 @@ pub fn read_cloud(path: &Path, opts: &ReadOptions) -> Result<PointCloud, CloudEr
 pub mod write {
     pub use super::obj::write as obj;
     pub use super::pcd::write as pcd;
-    pub use super::ply::{write_cloud as ply_cloud, write_mesh as ply_mesh};
+    pub use super::ply::{
+        write_cloud as ply_cloud, write_coloured_cloud as ply_coloured_cloud, write_mesh as ply_mesh,
+    };
     pub use super::stl::write as stl;
     pub use super::xyz::write as xyz;
 }

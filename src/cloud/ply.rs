@@ -602,12 +602,26 @@ fn ascii_value(t: &str, no: usize) -> Result<f32, CloudError> {
 
 /// Writes a cloud as a `vertex` element of float x,y,z (and nx,ny,nz).
 pub fn write_cloud<W: Write>(w: W, cloud: &PointCloud, encoding: PlyEncoding) -> io::Result<()> {
-    write_impl(w, &cloud.points, cloud.normals.as_ref(), None, encoding)
+    write_impl(w, &cloud.points, cloud.normals.as_ref(), None, None, encoding)
+}
+
+/// Writes a cloud with a colour per point (`uchar red green blue` after x,y,z and normals),
+/// the vertex layout MeshLab and CloudCompare show in colour. Our readers step over colours.
+pub fn write_coloured_cloud<W: Write>(
+    w: W,
+    cloud: &PointCloud,
+    colours: &[[u8; 3]],
+    encoding: PlyEncoding,
+) -> io::Result<()> {
+    if colours.len() != cloud.len() {
+        return Err(invalid(format!("{} colours for {} points", colours.len(), cloud.len())));
+    }
+    write_impl(w, &cloud.points, cloud.normals.as_ref(), None, Some(colours), encoding)
 }
 
 /// Writes a mesh: float vertices (and normals) plus a `face` element of `uchar int` lists.
 pub fn write_mesh<W: Write>(w: W, mesh: &Mesh, encoding: PlyEncoding) -> io::Result<()> {
-    write_impl(w, &mesh.vertices, mesh.normals.as_ref(), Some(&mesh.faces), encoding)
+    write_impl(w, &mesh.vertices, mesh.normals.as_ref(), Some(&mesh.faces), None, encoding)
 }
 
 fn write_impl<W: Write>(
@@ -615,6 +629,7 @@ fn write_impl<W: Write>(
     points: &[Point3<f32>],
     normals: Option<&Vec<Vector3<f32>>>,
     faces: Option<&[[u32; 3]]>,
+    colours: Option<&[[u8; 3]]>,
     encoding: PlyEncoding,
 ) -> io::Result<()> {
     check_normals(points.len(), normals)?;
@@ -630,6 +645,9 @@ fn write_impl<W: Write>(
     if normals.is_some() {
         writeln!(w, "property float nx\nproperty float ny\nproperty float nz")?;
     }
+    if colours.is_some() {
+        writeln!(w, "property uchar red\nproperty uchar green\nproperty uchar blue")?;
+    }
     if let Some(faces) = faces {
         writeln!(w, "element face {}\nproperty list uchar int vertex_indices", faces.len())?;
     }
@@ -638,19 +656,29 @@ fn write_impl<W: Write>(
     let f32_bytes = |v: f32| if be { v.to_be_bytes() } else { v.to_le_bytes() };
     for (i, p) in points.iter().enumerate() {
         let n = normals.map(|n| n[i]);
+        let c = colours.map(|c| c[i]);
         if encoding == PlyEncoding::Ascii {
-            match n {
-                Some(n) => writeln!(w, "{} {} {} {} {} {}", p.x, p.y, p.z, n.x, n.y, n.z)?,
-                None => writeln!(w, "{} {} {}", p.x, p.y, p.z)?,
+            write!(w, "{} {} {}", p.x, p.y, p.z)?;
+            if let Some(n) = n {
+                write!(w, " {} {} {}", n.x, n.y, n.z)?;
             }
+            if let Some([r, g, b]) = c {
+                write!(w, " {r} {g} {b}")?;
+            }
+            writeln!(w)?;
         } else {
-            let mut rec = [0u8; 24];
+            let mut rec = [0u8; 27];
             let vals =
                 [p.x, p.y, p.z, n.map_or(0.0, |n| n.x), n.map_or(0.0, |n| n.y), n.map_or(0.0, |n| n.z)];
             for (k, v) in vals.iter().enumerate() {
                 rec[4 * k..4 * k + 4].copy_from_slice(&f32_bytes(*v));
             }
-            w.write_all(&rec[..if n.is_some() { 24 } else { 12 }])?;
+            let mut len = if n.is_some() { 24 } else { 12 };
+            if let Some(c) = c {
+                rec[len..len + 3].copy_from_slice(&c);
+                len += 3;
+            }
+            w.write_all(&rec[..len])?;
         }
     }
     for f in faces.unwrap_or_default() {
@@ -829,6 +857,42 @@ property list int float colour";
                 assert_eq!(triangles(&back), triangles(&m));
             }
         }
+    }
+
+    #[test]
+    fn coloured_clouds_read_back_and_carry_their_colours() {
+        for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian, PlyEncoding::BinaryBigEndian] {
+            for normals in [false, true] {
+                let c = cloud(20, normals);
+                let colours: Vec<[u8; 3]> = (0..20u8).map(|i| [i, 255 - i, 7 * i]).collect();
+                let mut buf = Vec::new();
+                write_coloured_cloud(&mut buf, &c, &colours, enc).unwrap();
+                assert_eq!(read_cloud(&buf), c, "{enc:?} normals {normals}");
+                let head = parse_header(&buf).unwrap();
+                let names: Vec<&str> = head.elements[0].props.iter().map(|p| p.name.as_str()).collect();
+                assert_eq!(&names[names.len() - 3..], ["red", "green", "blue"]);
+                let body = &buf[head.body..];
+                if enc == PlyEncoding::Ascii {
+                    let last: Vec<u8> = std::str::from_utf8(body)
+                        .unwrap()
+                        .lines()
+                        .nth(19)
+                        .unwrap()
+                        .split(' ')
+                        .skip(names.len() - 3)
+                        .map(|t| t.parse().unwrap())
+                        .collect();
+                    assert_eq!(last, colours[19]);
+                } else {
+                    let stride = names.len() * 4 - 9;
+                    assert_eq!(body.len(), 20 * stride);
+                    assert_eq!(body[19 * stride + stride - 3..], colours[19]);
+                }
+            }
+        }
+        assert!(
+            write_coloured_cloud(Vec::new(), &cloud(3, false), &[[0; 3]; 2], PlyEncoding::Ascii).is_err()
+        );
     }
 
     #[test]

@@ -7,6 +7,7 @@
 pub mod background;
 pub mod error;
 pub mod output;
+pub mod overlay;
 pub mod scene;
 
 use std::sync::Arc;
