@@ -172,6 +172,8 @@ fn reflection_and_openapi_describe_the_api() {
         ("/healthz", &["get"]),
         ("/readyz", &["get"]),
         ("/metrics", &["get"]),
+        ("/v1/models/{id}/points", &["get"]),
+        ("/v1/scenes/decode", &["post"]),
     ] {
         let p = paths.get(path).unwrap_or_else(|| panic!("{path} missing from {:?}", paths.keys()));
         for m in methods {

@@ -97,6 +97,11 @@ impl Dispatcher {
         &self.registry
     }
 
+    /// The largest scene accepted, in points.
+    pub fn max_scene_points(&self) -> usize {
+        self.scheduler.config().max_scene_points
+    }
+
     /// Requests currently being served.
     pub fn inflight(&self) -> usize {
         self.inflight.load(Ordering::Relaxed)

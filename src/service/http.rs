@@ -64,7 +64,11 @@ impl From<ServiceError> for ApiError {
 }
 
 /// A body the size limit rejected becomes our 413; other body errors are 400.
-fn body(r: Result<Bytes, BytesRejection>, what: &str, limit: usize) -> Result<Bytes, ServiceError> {
+pub(super) fn body(
+    r: Result<Bytes, BytesRejection>,
+    what: &str,
+    limit: usize,
+) -> Result<Bytes, ServiceError> {
     r.map_err(|rej| {
         if rej.status() == StatusCode::PAYLOAD_TOO_LARGE {
             ServiceError::TooLarge { what: what.to_string(), size: limit as u64 + 1, limit: limit as u64 }
@@ -74,7 +78,11 @@ fn body(r: Result<Bytes, BytesRejection>, what: &str, limit: usize) -> Result<By
     })
 }
 
-fn observe<T>(route: &'static str, t0: Instant, r: Result<T, ServiceError>) -> Result<T, ApiError> {
+pub(super) fn observe<T>(
+    route: &'static str,
+    t0: Instant,
+    r: Result<T, ServiceError>,
+) -> Result<T, ApiError> {
     let code = match &r {
         Ok(_) => "ok",
         Err(e) => {
@@ -295,7 +303,9 @@ async fn metrics_text() -> impl IntoResponse {
 pub struct ApiDoc;
 
 async fn openapi() -> Json<utoipa::openapi::OpenApi> {
-    Json(ApiDoc::openapi())
+    let mut doc = ApiDoc::openapi();
+    doc.merge(super::viewer::ViewerDoc::openapi());
+    Json(doc)
 }
 
 /// The router. Scene bodies are bounded by `state.max_request_bytes`, uploads by the
@@ -314,5 +324,6 @@ pub fn router(state: HttpState) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics_text))
         .route("/openapi.json", get(openapi))
+        .merge(super::viewer::routes(max_request_bytes))
         .with_state(state)
 }

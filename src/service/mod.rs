@@ -6,6 +6,7 @@
 //! scheduler.rs        scene and match queues, dynamic batchers, worker threads
 //! registry.rs         models: versions, background preparation, atomic swap
 //! store.rs            where models persist (local data directory)
+//! viewer.rs           the web viewer at /ui (embedded page, three.js) and its point endpoints
 //! ```
 
 pub mod config;
@@ -20,3 +21,4 @@ pub mod scene_input;
 pub mod scheduler;
 pub mod server;
 pub mod store;
+pub mod viewer;

@@ -1,0 +1,319 @@
+// The focusreg viewer: lists the registry's models, uploads models and scenes, runs a
+// registration through the HTTP API and draws the scene with every instance placed by its pose.
+// Plain ES modules on the vendored three.js; nothing is fetched from outside the server.
+
+import * as THREE from 'three';
+import { OrbitControls } from '/ui/vendor/three/OrbitControls.js';
+
+const $ = (id) => document.getElementById(id);
+const STAGES = ['queue', 'preprocess', 'focus', 'match', 'refine', 'total'];
+const BACKGROUND = 0x1b1e23;
+
+// The colour of instance k: the palette of `focusreg register --overlay`
+// (src/pipeline/overlay.rs, instance_colour): golden-ratio hue steps, s = 0.85, v = 0.95.
+export function instanceColour(k) {
+  const h = ((k * 0.618033988749895) % 1) * 6;
+  const s = 0.85, v = 0.95, c = v * s;
+  const x = c * (1 - Math.abs((h % 2) - 1));
+  const m = v - c;
+  const rgb = [[c, x, 0], [x, c, 0], [0, c, x], [0, x, c], [x, 0, c], [c, 0, x]][Math.min(5, Math.floor(h))];
+  return rgb.map((u) => Math.round((u + m) * 255));
+}
+
+const state = {
+  model: null,          // the selected model's view (GET /v1/models/{id})
+  modelPoints: new Map(), // "id@version" -> Float32Array of model samples
+  instances: [],
+  objects: [],          // THREE.Points of each instance, same order
+  selected: -1,
+};
+// What the browser test reads: frames rendered, and whether a result has been drawn.
+window.__viewer = { frames: 0, drawn: false, webgl: null };
+
+// ------------------------------------------------------------------------------------------
+// HTTP
+// ------------------------------------------------------------------------------------------
+
+async function api(method, path, body) {
+  const r = await fetch(path, { method, body, headers: body ? { 'content-type': 'application/octet-stream' } : {} });
+  if (!r.ok) {
+    let msg = `HTTP ${r.status}`;
+    try {
+      const j = await r.json();
+      msg = `${j.kind}: ${j.error}`;
+    } catch { /* not a JSON error body */ }
+    throw new Error(msg);
+  }
+  return r;
+}
+
+function setStatus(text, isError = false) {
+  const el = $('status');
+  el.textContent = text;
+  el.classList.toggle('error', isError);
+}
+
+// ------------------------------------------------------------------------------------------
+// Models
+// ------------------------------------------------------------------------------------------
+
+function fmtDiameter(d) {
+  return d == null ? '–' : `${(d * 1000).toFixed(1)} mm`;
+}
+
+async function loadModels() {
+  const { models } = await (await api('GET', '/v1/models')).json();
+  const body = $('models').tBodies[0];
+  body.replaceChildren();
+  for (const m of models) {
+    const tr = document.createElement('tr');
+    tr.dataset.id = m.id;
+    tr.dataset.status = m.status;
+    const versions = m.pending_version ? `v${m.version} (v${m.pending_version} next)` : `v${m.version}`;
+    for (const text of [m.id, m.status, fmtDiameter(m.diameter_m), versions]) {
+      const td = document.createElement('td');
+      td.textContent = text;
+      tr.appendChild(td);
+    }
+    if (m.error) tr.title = m.error;
+    if (state.model && state.model.id === m.id) {
+      tr.classList.add('selected');
+      state.model = m;
+    }
+    tr.addEventListener('click', () => selectModel(m));
+    body.appendChild(tr);
+  }
+  if (!state.model) {
+    const ready = models.find((m) => m.status === 'ready');
+    if (ready) selectModel(ready);
+  }
+}
+
+function selectModel(m) {
+  state.model = m;
+  $('selected-model').textContent = `${m.id} (${m.status})`;
+  for (const tr of $('models').tBodies[0].rows) tr.classList.toggle('selected', tr.dataset.id === m.id);
+}
+
+async function uploadModel() {
+  const file = $('model-file').files[0];
+  if (!file) return setStatus('choose a model file first', true);
+  const id = $('model-id').value.trim() || file.name.replace(/\.[^.]*$/, '').replace(/[^A-Za-z0-9._-]/g, '_');
+  setStatus(`uploading ${id} …`);
+  await api('PUT', `/v1/models/${encodeURIComponent(id)}`, await file.arrayBuffer());
+  setStatus(`preparing ${id} …`);
+  for (;;) {
+    const m = await (await api('GET', `/v1/models/${encodeURIComponent(id)}`)).json();
+    if (m.status !== 'pending') {
+      await loadModels();
+      if (m.status === 'ready') {
+        selectModel(m);
+        return setStatus(`${id} v${m.version} ready`);
+      }
+      return setStatus(`${id}: ${m.error || m.status}`, true);
+    }
+    await new Promise((res) => setTimeout(res, 400));
+  }
+}
+
+// ------------------------------------------------------------------------------------------
+// 3D view
+// ------------------------------------------------------------------------------------------
+
+const view = $('view');
+const renderer = new THREE.WebGLRenderer({ antialias: false, preserveDrawingBuffer: true });
+renderer.setPixelRatio(window.devicePixelRatio);
+renderer.setClearColor(BACKGROUND);
+view.appendChild(renderer.domElement);
+window.__viewer.webgl = renderer.capabilities.isWebGL2 ? 'webgl2' : 'webgl1';
+
+const world = new THREE.Scene();
+const camera = new THREE.PerspectiveCamera(50, 1, 0.001, 100);
+// Scenes are in the camera frame (OpenCV: x right, y down, z forward); start from the sensor.
+camera.up.set(0, -1, 0);
+const controls = new OrbitControls(camera, renderer.domElement);
+controls.addEventListener('change', render);
+let sceneObject = null;
+
+function render() {
+  renderer.render(world, camera);
+  window.__viewer.frames += 1;
+}
+
+function resize() {
+  const w = Math.max(1, view.clientWidth), h = Math.max(1, view.clientHeight);
+  renderer.setSize(w, h);
+  camera.aspect = w / h;
+  camera.updateProjectionMatrix();
+  render();
+}
+new ResizeObserver(resize).observe(view);
+
+function geometryOf(xyz) {
+  const g = new THREE.BufferGeometry();
+  g.setAttribute('position', new THREE.BufferAttribute(xyz, 3));
+  g.computeBoundingSphere();
+  return g;
+}
+
+// The scene in greys by depth (near = light) so that its shape reads without lighting.
+function drawScene(xyz) {
+  const g = geometryOf(xyz);
+  let zmin = Infinity, zmax = -Infinity;
+  for (let i = 2; i < xyz.length; i += 3) {
+    zmin = Math.min(zmin, xyz[i]);
+    zmax = Math.max(zmax, xyz[i]);
+  }
+  const colours = new Float32Array(xyz.length);
+  const span = zmax - zmin || 1;
+  for (let i = 0; i < xyz.length; i += 3) {
+    const v = 0.12 + 0.45 * (zmax - xyz[i + 2]) / span;
+    colours[i] = colours[i + 1] = colours[i + 2] = v;
+  }
+  g.setAttribute('color', new THREE.BufferAttribute(colours, 3));
+  sceneObject = new THREE.Points(g, new THREE.PointsMaterial({ size: 2, sizeAttenuation: false, vertexColors: true }));
+  world.add(sceneObject);
+  // Look at the scene from the sensor's side, framing its bounding sphere.
+  const { center, radius } = g.boundingSphere;
+  controls.target.copy(center);
+  camera.near = radius / 100;
+  camera.far = radius * 100;
+  camera.position.set(center.x, center.y, center.z - radius / Math.tan(THREE.MathUtils.degToRad(camera.fov / 2)) * 1.05);
+  camera.updateProjectionMatrix();
+  controls.update();
+}
+
+function drawInstances(modelXyz, instances) {
+  const g = geometryOf(modelXyz);
+  state.objects = instances.map((inst, k) => {
+    const [r, gr, b] = instanceColour(k);
+    const material = new THREE.PointsMaterial({ size: 3, sizeAttenuation: false });
+    material.color.setRGB(r / 255, gr / 255, b / 255, THREE.SRGBColorSpace);
+    const obj = new THREE.Points(g, material);
+    obj.matrixAutoUpdate = false;
+    obj.matrix.set(...inst.pose); // row-major model -> scene, as Matrix4.set takes it
+    obj.userData.index = k;
+    world.add(obj);
+    return obj;
+  });
+}
+
+function clearWorld() {
+  for (const o of [sceneObject, ...state.objects]) {
+    if (!o) continue;
+    world.remove(o);
+    o.material.dispose();
+  }
+  if (sceneObject) sceneObject.geometry.dispose();
+  if (state.objects.length) state.objects[0].geometry.dispose();
+  sceneObject = null;
+  state.objects = [];
+}
+
+// Clicking (not dragging) a placed instance in the view selects it.
+const raycaster = new THREE.Raycaster();
+let downAt = null;
+renderer.domElement.addEventListener('pointerdown', (e) => { downAt = [e.clientX, e.clientY]; });
+renderer.domElement.addEventListener('pointerup', (e) => {
+  if (!downAt || Math.hypot(e.clientX - downAt[0], e.clientY - downAt[1]) > 4 || !state.objects.length) return;
+  const rect = renderer.domElement.getBoundingClientRect();
+  const ndc = new THREE.Vector2(((e.clientX - rect.left) / rect.width) * 2 - 1, -((e.clientY - rect.top) / rect.height) * 2 + 1);
+  raycaster.setFromCamera(ndc, camera);
+  raycaster.params.Points.threshold = (state.model?.diameter_m ?? 0.05) / 20;
+  const hit = raycaster.intersectObjects(state.objects, false)[0];
+  if (hit) selectInstance(hit.object.userData.index);
+});
+
+// ------------------------------------------------------------------------------------------
+// Registration
+// ------------------------------------------------------------------------------------------
+
+async function modelPoints(id, version) {
+  const key = `${id}@${version}`;
+  if (!state.modelPoints.has(key)) {
+    const buf = await (await api('GET', `/v1/models/${encodeURIComponent(id)}/points`)).arrayBuffer();
+    state.modelPoints.set(key, new Float32Array(buf));
+  }
+  return state.modelPoints.get(key);
+}
+
+async function register() {
+  const file = $('scene-file').files[0];
+  if (!state.model) return setStatus('select a ready model first', true);
+  if (!file) return setStatus('choose a scene file first', true);
+  const id = state.model.id;
+  const q = new URLSearchParams({ max_instances: $('max-instances').value, min_confidence: $('min-confidence').value });
+  setStatus(`registering ${file.name} against ${id} …`);
+  $('register').disabled = true;
+  try {
+    const body = await file.arrayBuffer();
+    const [sceneXyz, result] = await Promise.all([
+      api('POST', '/v1/scenes/decode', body).then((r) => r.arrayBuffer()).then((b) => new Float32Array(b)),
+      api('POST', `/v1/models/${encodeURIComponent(id)}/register?${q}`, body).then((r) => r.json()),
+    ]);
+    const modelXyz = await modelPoints(id, result.model_version);
+    clearWorld();
+    drawScene(sceneXyz);
+    drawInstances(modelXyz, result.instances);
+    showResult(result, sceneXyz.length / 3);
+    render();
+    window.__viewer.drawn = true;
+    setStatus(`${result.instances.length} instances of ${id} v${result.model_version} in ${result.timing_ms.total.toFixed(0)} ms`);
+  } finally {
+    $('register').disabled = false;
+  }
+}
+
+function showResult(result, scenePoints) {
+  state.instances = result.instances;
+  state.selected = -1;
+  $('result').hidden = false;
+  $('pose').hidden = true;
+  const tbody = $('timing').tBodies[0];
+  tbody.replaceChildren();
+  for (const stage of STAGES) {
+    const tr = tbody.insertRow();
+    tr.dataset.stage = stage;
+    tr.insertCell().textContent = stage;
+    tr.insertCell().textContent = (result.timing_ms[stage] ?? 0).toFixed(1);
+  }
+  $('instance-count').textContent = `(${result.instances.length}; scene ${scenePoints} points)`;
+  const list = $('instances');
+  list.replaceChildren();
+  result.instances.forEach((inst, k) => {
+    const li = document.createElement('li');
+    li.dataset.index = k;
+    li.dataset.confidence = inst.confidence;
+    const sw = document.createElement('span');
+    sw.className = 'swatch';
+    sw.style.background = `rgb(${instanceColour(k).join(',')})`;
+    const label = document.createElement('span');
+    label.textContent = `#${k + 1}  confidence ${inst.confidence.toFixed(3)}  inliers ${inst.inlier_ratio.toFixed(2)}`;
+    li.append(sw, label);
+    li.addEventListener('click', () => selectInstance(k));
+    list.appendChild(li);
+  });
+}
+
+function selectInstance(k) {
+  state.selected = k;
+  const inst = state.instances[k];
+  [...$('instances').children].forEach((li, i) => li.classList.toggle('selected', i === k));
+  state.objects.forEach((o, i) => { o.material.size = i === k ? 5 : 3; });
+  const rows = [0, 1, 2, 3].map((r) => inst.pose.slice(4 * r, 4 * r + 4).map((v) => v.toFixed(6).padStart(10)).join(' '));
+  $('pose-title').textContent = `#${k + 1}`;
+  $('pose-matrix').textContent = rows.join('\n');
+  $('pose-extra').textContent =
+    `confidence ${inst.confidence.toFixed(4)}, inlier ratio ${inst.inlier_ratio.toFixed(3)}, ` +
+    `center [${inst.center.map((v) => v.toFixed(4)).join(', ')}] m`;
+  $('pose').hidden = false;
+  render();
+}
+
+// ------------------------------------------------------------------------------------------
+
+const guard = (f) => () => f().catch((e) => setStatus(e.message, true));
+$('refresh-models').addEventListener('click', guard(loadModels));
+$('upload').addEventListener('click', guard(uploadModel));
+$('register').addEventListener('click', guard(register));
+guard(loadModels)();
