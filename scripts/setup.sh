@@ -2,7 +2,9 @@
 # Installs what focusreg needs beyond the Rust toolchain, idempotently:
 #   * the ONNX Runtime shared library (from the PyPI wheel onnxruntime==$ORT_VERSION; only the .so
 #     is extracted into .ort/lib, no Python is needed at run time);
-#   * protoc is not needed: the build uses the vendored binary of the protoc-bin-vendored crate.
+#   * protoc is not needed: the build uses the vendored binary of the protoc-bin-vendored crate;
+#   * for the viewer's browser test (tests/viewer_browser.rs): Debian chromium + chromium-driver
+#     (apt, as root or through sudo) and playwright-core (npm ci from tests/browser/package-lock.json).
 # Re-running it is cheap: every step checks first.
 set -euo pipefail
 ORT_VERSION="${ORT_VERSION:-1.31.1}"
@@ -33,4 +35,27 @@ with zipfile.ZipFile(whl) as z:
 PY
   ln -sf "libonnxruntime.so.$ORT_VERSION" "$DEST/libonnxruntime.so"
   echo "setup: installed $LIB"
+fi
+
+# Browser test: headless Chromium from Debian, driven by playwright-core.
+if [ -x /usr/bin/chromium ]; then
+  echo "setup: chromium already installed"
+else
+  SUDO=""
+  if [ "$(id -u)" != 0 ]; then
+    command -v sudo >/dev/null || { echo "setup: installing chromium needs root or sudo" >&2; exit 1; }
+    SUDO="sudo"
+  fi
+  echo "setup: installing chromium and chromium-driver (apt)"
+  $SUDO apt-get update -qq
+  $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null
+fi
+BROWSER="$ROOT/tests/browser"
+if [ -f "$BROWSER/node_modules/.package-lock.json" ] && cmp -s <(sed -n '/"node_modules/,$p' "$BROWSER/package-lock.json") \
+     <(sed -n '/"node_modules/,$p' "$BROWSER/node_modules/.package-lock.json"); then
+  echo "setup: tests/browser node modules up to date"
+else
+  command -v npm >/dev/null || { echo "setup: npm (Node 18+) is needed for the browser test" >&2; exit 1; }
+  echo "setup: npm ci in tests/browser"
+  (cd "$BROWSER" && npm ci --no-audit --no-fund --loglevel=error)
 fi
