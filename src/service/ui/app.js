@@ -25,6 +25,7 @@ const state = {
   modelPoints: new Map(), // "id@version" -> Float32Array of model samples
   instances: [],
   objects: [],          // THREE.Points of each instance, same order
+  pointSize: 1,         // their PointsMaterial size
   selected: -1,
 };
 // What the browser test reads: frames rendered, and whether a result has been drawn.
@@ -156,6 +157,12 @@ function geometryOf(xyz) {
   return g;
 }
 
+// PointsMaterial's size (with attenuation) for points `metres` wide: three scales by
+// (height / 2) / depth, the true projection by (height / 2) / (depth * tan(fov / 2)).
+function worldSize(metres) {
+  return metres / Math.tan(THREE.MathUtils.degToRad(camera.fov / 2));
+}
+
 // The scene in greys by depth (near = light) so that its shape reads without lighting.
 function drawScene(xyz) {
   const g = geometryOf(xyz);
@@ -171,23 +178,31 @@ function drawScene(xyz) {
     colours[i] = colours[i + 1] = colours[i + 2] = v;
   }
   g.setAttribute('color', new THREE.BufferAttribute(colours, 3));
-  sceneObject = new THREE.Points(g, new THREE.PointsMaterial({ size: 2, sizeAttenuation: false, vertexColors: true }));
+  g.computeBoundingBox();
+  const box = g.boundingBox, center = box.getCenter(new THREE.Vector3()), size = box.getSize(new THREE.Vector3());
+  // Points a little wider than their spacing (a scan covers about its x-y box) so that the
+  // surface looks closed at any zoom.
+  const spacing = Math.sqrt((size.x * size.y) / (xyz.length / 3)) || 1e-3;
+  sceneObject = new THREE.Points(g, new THREE.PointsMaterial({ size: worldSize(1.4 * spacing), vertexColors: true }));
   world.add(sceneObject);
-  // Look at the scene from the sensor's side, framing its bounding sphere.
-  const { center, radius } = g.boundingSphere;
+  // Look at the scene from the sensor's side (along +z), its box filling the view.
+  const t = Math.tan(THREE.MathUtils.degToRad(camera.fov / 2));
+  const d = 1.08 * Math.max(size.y / 2 / t, size.x / 2 / (t * camera.aspect));
+  const radius = g.boundingSphere.radius;
   controls.target.copy(center);
   camera.near = radius / 100;
   camera.far = radius * 100;
-  camera.position.set(center.x, center.y, center.z - radius / Math.tan(THREE.MathUtils.degToRad(camera.fov / 2)) * 1.05);
+  camera.position.set(center.x, center.y, box.min.z - d);
   camera.updateProjectionMatrix();
   controls.update();
 }
 
-function drawInstances(modelXyz, instances) {
+function drawInstances(modelXyz, instances, voxel) {
   const g = geometryOf(modelXyz);
+  state.pointSize = worldSize(1.2 * voxel);
   state.objects = instances.map((inst, k) => {
     const [r, gr, b] = instanceColour(k);
-    const material = new THREE.PointsMaterial({ size: 3, sizeAttenuation: false });
+    const material = new THREE.PointsMaterial({ size: state.pointSize });
     material.color.setRGB(r / 255, gr / 255, b / 255, THREE.SRGBColorSpace);
     const obj = new THREE.Points(g, material);
     obj.matrixAutoUpdate = false;
@@ -252,9 +267,11 @@ async function register() {
       api('POST', `/v1/models/${encodeURIComponent(id)}/register?${q}`, body).then((r) => r.json()),
     ]);
     const modelXyz = await modelPoints(id, result.model_version);
+    // The served version's sizes (the listed view may predate its preparation).
+    const view = await (await api('GET', `/v1/models/${encodeURIComponent(id)}`)).json();
     clearWorld();
     drawScene(sceneXyz);
-    drawInstances(modelXyz, result.instances);
+    drawInstances(modelXyz, result.instances, view.voxel_size_m ?? (view.diameter_m ?? 0.05) / 40);
     showResult(result, sceneXyz.length / 3);
     render();
     window.__viewer.drawn = true;
@@ -299,7 +316,7 @@ function selectInstance(k) {
   state.selected = k;
   const inst = state.instances[k];
   [...$('instances').children].forEach((li, i) => li.classList.toggle('selected', i === k));
-  state.objects.forEach((o, i) => { o.material.size = i === k ? 5 : 3; });
+  state.objects.forEach((o, i) => { o.material.size = state.pointSize * (i === k ? 1.6 : 1); });
   const rows = [0, 1, 2, 3].map((r) => inst.pose.slice(4 * r, 4 * r + 4).map((v) => v.toFixed(6).padStart(10)).join(' '));
   $('pose-title').textContent = `#${k + 1}`;
   $('pose-matrix').textContent = rows.join('\n');
