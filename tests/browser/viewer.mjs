@@ -50,6 +50,8 @@ try {
       '--disable-background-networking', '--disable-component-update', '--disable-sync',
       // WebGL without a GPU: SwiftShader through ANGLE.
       '--use-angle=swiftshader', '--enable-unsafe-swiftshader',
+      // Containers often have a 64 MB /dev/shm, too small for the renderer's shared memory.
+      '--disable-dev-shm-usage',
     ],
     timeout: 60000,
   });
