@@ -34,3 +34,35 @@ PY
   ln -sf "libonnxruntime.so.$ORT_VERSION" "$DEST/libonnxruntime.so"
   echo "setup: installed $LIB"
 fi
+
+# PostgreSQL on loopback, for the shared-store tests (they read FOCUSREG_TEST_PG_URL, which
+# .ci/run sets to postgres://focusreg:focusreg@127.0.0.1:5432/focusreg_test): the Debian
+# package, its cluster started, a user and a database. Needs root (CI runs as root); skipped
+# with a note otherwise, or when FOCUSREG_SETUP_PG=0.
+if [ "${FOCUSREG_SETUP_PG:-1}" != 1 ]; then
+  echo "setup: PostgreSQL skipped (FOCUSREG_SETUP_PG=${FOCUSREG_SETUP_PG})"
+elif [ "$(id -u)" != 0 ]; then
+  echo "setup: not root, PostgreSQL not set up (the shared-store tests skip unless FOCUSREG_TEST_PG_URL is set)"
+else
+  if ! command -v pg_ctlcluster >/dev/null || ! ls /usr/lib/postgresql/*/bin/postgres >/dev/null 2>&1; then
+    echo "setup: installing postgresql"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq postgresql >/dev/null
+  fi
+  PG_VER="$(ls /usr/lib/postgresql | sort -V | tail -1)"
+  if ! pg_lsclusters -h | awk -v v="$PG_VER" '$1 == v && $2 == "main"' | grep -q .; then
+    pg_createcluster "$PG_VER" main >/dev/null
+  fi
+  if ! pg_lsclusters -h | awk -v v="$PG_VER" '$1 == v && $2 == "main" && $4 == "online"' | grep -q .; then
+    pg_ctlcluster "$PG_VER" main start
+  fi
+  for _ in $(seq 50); do runuser -u postgres -- pg_isready -q -h 127.0.0.1 && break; sleep 0.2; done
+  psql_pg() { (cd / && runuser -u postgres -- psql -v ON_ERROR_STOP=1 -qtAc "$1"); }
+  if [ "$(psql_pg "SELECT 1 FROM pg_roles WHERE rolname = 'focusreg'")" != 1 ]; then
+    psql_pg "CREATE ROLE focusreg LOGIN PASSWORD 'focusreg'"
+  fi
+  if [ "$(psql_pg "SELECT 1 FROM pg_database WHERE datname = 'focusreg_test'")" != 1 ]; then
+    psql_pg "CREATE DATABASE focusreg_test OWNER focusreg"
+  fi
+  echo "setup: PostgreSQL $PG_VER on 127.0.0.1:5432, database focusreg_test (user focusreg)"
+fi

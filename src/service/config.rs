@@ -22,6 +22,14 @@ pub struct ServeConfig {
     /// Data directory of the model registry (created if missing).
     #[arg(long, env = "FOCUSREG_DATA_DIR", default_value = "./data")]
     pub data_dir: PathBuf,
+    /// Model store shared by several replicas: `postgres://user:password@host/db` (the data
+    /// directory is then unused for models). Default: the local data directory.
+    #[arg(long, env = "FOCUSREG_STORE")]
+    pub store: Option<String>,
+    /// With a shared store, how often the registry re-reads it in case a change notification
+    /// was lost: the bound on how late another replica's upload or delete is seen here.
+    #[arg(long, env = "FOCUSREG_STORE_POLL_MS", default_value_t = 1000)]
+    pub store_poll_ms: u64,
     /// Worker threads running the pipeline stages (default: the number of cores).
     #[arg(long, env = "FOCUSREG_WORKERS")]
     pub workers: Option<usize>,

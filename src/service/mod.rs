@@ -6,6 +6,7 @@
 //! scheduler.rs        scene and match queues, dynamic batchers, worker threads
 //! registry.rs         models: versions, background preparation, atomic swap
 //! store.rs            where models persist (local data directory)
+//! pg_store.rs         the store shared by many replicas (PostgreSQL, LISTEN/NOTIFY)
 //! ```
 
 pub mod config;
@@ -14,6 +15,7 @@ pub mod error;
 pub mod grpc;
 pub mod http;
 pub mod metrics;
+pub mod pg_store;
 pub mod proto;
 pub mod registry;
 pub mod scene_input;

@@ -92,7 +92,11 @@ pub fn validate_id(id: &str) -> Result<(), ServiceError> {
 }
 
 fn store_err(e: StoreError) -> ServiceError {
-    ServiceError::Internal(format!("model store: {e}"))
+    match e {
+        StoreError::Conflict(m) => ServiceError::AlreadyExists(m),
+        StoreError::Backend(m) => ServiceError::Unavailable(format!("model store: {m}")),
+        e => ServiceError::Internal(format!("model store: {e}")),
+    }
 }
 
 impl Registry {
@@ -270,7 +274,8 @@ impl Registry {
                 }
                 let old = record.serving.replace(Served { meta: meta.clone(), model: Arc::new(model) });
                 record.newest = meta;
-                if let Some(old) = old
+                // (A shared store's watcher may have loaded this very version already.)
+                if let Some(old) = old.filter(|o| o.meta.version != record.newest.version)
                     && let Err(e) = self.store.remove_version(&old.meta.id, old.meta.version)
                 {
                     tracing::warn!(id = %old.meta.id, version = old.meta.version, "old version not removed: {e}");
@@ -312,6 +317,83 @@ impl Registry {
             return Err(ServiceError::NotFound(id.to_string()));
         }
         self.store.delete_model(id).map_err(store_err)
+    }
+
+    /// Follows what other replicas did to a shared store: versions served there are loaded
+    /// here (their stored features, never computed again), newer pending or failed versions
+    /// are shown, and models deleted there are dropped. Blocking (store reads); returns whether
+    /// anything changed.
+    pub fn sync(&self) -> Result<bool, ServiceError> {
+        // Listed under the read lock: an upload stores its version under the write lock, so
+        // the listing and the records agree on which ids exist.
+        let (stored, known) = {
+            let records = self.records.read().expect("registry lock");
+            let stored = self.store.list().map_err(store_err)?;
+            let known: BTreeMap<String, (Option<u64>, u64)> = records
+                .iter()
+                .map(|(id, r)| (id.clone(), (r.serving.as_ref().map(|s| s.meta.version), r.newest.version)))
+                .collect();
+            (stored, known)
+        };
+        // Load new served versions without holding the lock (features can be megabytes).
+        let mut loaded: BTreeMap<String, Served> = BTreeMap::new();
+        for s in &stored {
+            let Some(cur) = s.current.and_then(|v| s.versions.iter().find(|m| m.version == v)) else {
+                continue;
+            };
+            if known.get(&s.id).is_some_and(|(serving, _)| *serving == Some(cur.version)) {
+                continue;
+            }
+            match self.load_served(cur) {
+                Ok(Some(served)) => {
+                    loaded.insert(s.id.clone(), served);
+                }
+                Ok(None) => {
+                    tracing::warn!(id = %cur.id, version = cur.version, "served elsewhere but its features are not usable here")
+                }
+                Err(reason) => {
+                    tracing::error!(id = %cur.id, version = cur.version, "stored model unusable: {reason}")
+                }
+            }
+        }
+        let mut changed = false;
+        let mut records = self.records.write().expect("registry lock");
+        for s in &stored {
+            let Some(newest) = s.versions.last() else { continue };
+            let served = loaded.remove(&s.id);
+            match records.get_mut(&s.id) {
+                // Deleted and uploaded again elsewhere: versions started again from 1.
+                Some(r) if newest.version < r.newest.version => {
+                    *r = Record { serving: served, newest: newest.clone() };
+                    changed = true;
+                }
+                Some(r) => {
+                    if let Some(served) = served
+                        && r.serving.as_ref().is_none_or(|cur| cur.meta.version < served.meta.version)
+                    {
+                        r.serving = Some(served);
+                        changed = true;
+                    }
+                    if newest.version >= r.newest.version && *newest != r.newest {
+                        r.newest = newest.clone();
+                        changed = true;
+                    }
+                }
+                None => {
+                    records.insert(s.id.clone(), Record { serving: served, newest: newest.clone() });
+                    changed = true;
+                }
+            }
+        }
+        // Deleted elsewhere: gone from the listing, and untouched here since it was taken.
+        let listed: std::collections::BTreeSet<&str> = stored.iter().map(|s| s.id.as_str()).collect();
+        for (id, (_, newest)) in &known {
+            if !listed.contains(id.as_str()) && records.get(id).is_some_and(|r| r.newest.version == *newest) {
+                records.remove(id);
+                changed = true;
+            }
+        }
+        Ok(changed)
     }
 
     pub fn limits(&self) -> &RegistryLimits {

@@ -8,6 +8,7 @@
 
 use std::net::SocketAddr;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use tokio::net::TcpListener;
@@ -20,10 +21,11 @@ use super::dispatcher::{DispatchConfig, Dispatcher, Health, publish_model_counts
 use super::grpc::{CallBoundary, GrpcApi};
 use super::http::{HttpState, router};
 use super::metrics;
+use super::pg_store::{self, PgStore};
 use super::proto::registration_service_server::RegistrationServiceServer;
-use super::registry::Registry;
+use super::registry::{PrepareTask, Registry};
 use super::scheduler::Scheduler;
-use super::store::FsStore;
+use super::store::{FsStore, ModelStore};
 use crate::model::PrepareParams;
 use crate::pipeline::{Pipeline, RegisterOptions};
 
@@ -59,13 +61,28 @@ pub async fn serve(
     reporter.set_service_status("", ServingStatus::NotServing).await;
     reporter.set_service_status(SERVICE_NAME, ServingStatus::NotServing).await;
 
-    let store =
-        FsStore::open(&cfg.data_dir).map_err(|e| anyhow::anyhow!("opening the data directory: {e}"))?;
-    let (registry, tasks) = Registry::open(Arc::new(store), cfg.registry_limits(), PrepareParams::default())
-        .map_err(|e| anyhow::anyhow!("loading the registry: {e}"))?;
+    // Blocking: the store's clients are synchronous (files, the PostgreSQL sync client).
+    let (registry, tasks) = {
+        let cfg = cfg.clone();
+        tokio::task::spawn_blocking(move || open_registry(&cfg)).await??
+    };
     let registry = Arc::new(registry);
-    tracing::info!(models = registry.list().len(), resumed = tasks.len(), data_dir = %cfg.data_dir.display(), "registry loaded");
+    tracing::info!(models = registry.list().len(), resumed = tasks.len(), store = %store_name(&cfg), "registry loaded");
     publish_model_counts(&registry);
+    let watch_stop = Arc::new(AtomicBool::new(false));
+    if let Some(url) = cfg.store.as_deref() {
+        let r = Arc::clone(&registry);
+        pg_store::watch(
+            url,
+            Duration::from_millis(cfg.store_poll_ms.max(10)),
+            Arc::clone(&watch_stop),
+            move || match r.sync() {
+                Ok(true) => publish_model_counts(&r),
+                Ok(false) => {}
+                Err(e) => tracing::warn!("following the shared store: {e}"),
+            },
+        );
+    }
     for task in tasks {
         let r = Arc::clone(&registry);
         tokio::task::spawn_blocking(move || {
@@ -168,12 +185,39 @@ pub async fn serve(
         tracing::warn!(inflight = dispatcher.inflight(), "drain timeout: exiting with requests in flight");
     }
     health_task.abort();
+    watch_stop.store(true, Ordering::Relaxed);
     drop(dispatcher);
     if let Ok(s) = Arc::try_unwrap(scheduler) {
         tokio::task::spawn_blocking(move || s.shutdown()).await?;
     }
     tracing::info!("stopped");
     Ok(())
+}
+
+/// The store `cfg` names (PostgreSQL, or the data directory) and the registry over it.
+fn open_registry(cfg: &ServeConfig) -> anyhow::Result<(Registry, Vec<PrepareTask>)> {
+    let store: Arc<dyn ModelStore> = match cfg.store.as_deref() {
+        Some(url) if pg_store::is_postgres_url(url) => {
+            Arc::new(PgStore::open(url).map_err(|e| anyhow::anyhow!("opening the shared store: {e}"))?)
+        }
+        Some(other) => anyhow::bail!("--store {other:?}: only postgres:// URLs are supported"),
+        None => Arc::new(
+            FsStore::open(&cfg.data_dir).map_err(|e| anyhow::anyhow!("opening the data directory: {e}"))?,
+        ),
+    };
+    Registry::open(store, cfg.registry_limits(), PrepareParams::default())
+        .map_err(|e| anyhow::anyhow!("loading the registry: {e}"))
+}
+
+/// The store for logs, without a password.
+fn store_name(cfg: &ServeConfig) -> String {
+    match cfg.store.as_deref() {
+        Some(url) => match (url.find("://"), url.rfind('@')) {
+            (Some(s), Some(at)) if at > s => format!("{}***{}", &url[..s + 3], &url[at..]),
+            _ => url.to_string(),
+        },
+        None => cfg.data_dir.display().to_string(),
+    }
 }
 
 /// Resolves on the given channel, or on SIGTERM / Ctrl-C. The signal handlers are installed

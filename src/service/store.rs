@@ -63,6 +63,12 @@ pub enum StoreError {
     Io { path: String, source: std::io::Error },
     #[error("{path}: {message}")]
     Corrupt { path: String, message: String },
+    /// Another writer got there first (a shared store: two replicas storing one version).
+    #[error("{0}")]
+    Conflict(String),
+    /// The store's server failed or cannot be reached.
+    #[error("{0}")]
+    Backend(String),
 }
 
 /// Where models live. Implementations are called from blocking threads.
@@ -79,6 +85,10 @@ pub trait ModelStore: Send + Sync + 'static {
     fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError>;
     fn remove_version(&self, id: &str, version: u64) -> Result<(), StoreError>;
     fn delete_model(&self, id: &str) -> Result<(), StoreError>;
+    /// Whether other processes write this store too, so the registry must follow its changes.
+    fn shared(&self) -> bool {
+        false
+    }
 }
 
 /// The embedded default: a local data directory.
@@ -210,19 +220,7 @@ impl ModelStore for FsStore {
     fn load_source(&self, meta: &VersionMeta) -> Result<Vec<u8>, StoreError> {
         let path = self.version_dir(&meta.id, meta.version).join("source");
         let bytes = std::fs::read(&path).map_err(io(&path))?;
-        let crc = crc32fast::hash(&bytes);
-        if bytes.len() as u64 != meta.source_bytes || crc != meta.source_crc32 {
-            return Err(StoreError::Corrupt {
-                path: path.display().to_string(),
-                message: format!(
-                    "{} bytes with checksum {crc:08x}, expected {} bytes with {:08x}",
-                    bytes.len(),
-                    meta.source_bytes,
-                    meta.source_crc32
-                ),
-            });
-        }
-        Ok(bytes)
+        verify_source(meta, bytes, &path.display().to_string())
     }
 
     fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError> {
@@ -256,6 +254,24 @@ impl FsStore {
         std::fs::rename(dir, &target).map_err(io(dir))?;
         std::fs::remove_dir_all(&target).map_err(io(&target))
     }
+}
+
+/// Checks a version's source read back (from `path`) against the size and checksum in its
+/// metadata, whichever store it came from.
+pub fn verify_source(meta: &VersionMeta, bytes: Vec<u8>, path: &str) -> Result<Vec<u8>, StoreError> {
+    let crc = crc32fast::hash(&bytes);
+    if bytes.len() as u64 != meta.source_bytes || crc != meta.source_crc32 {
+        return Err(StoreError::Corrupt {
+            path: path.to_string(),
+            message: format!(
+                "{} bytes with checksum {crc:08x}, expected {} bytes with {:08x}",
+                bytes.len(),
+                meta.source_bytes,
+                meta.source_crc32
+            ),
+        });
+    }
+    Ok(bytes)
 }
 
 /// Now as RFC 3339 UTC with second precision.

@@ -1,0 +1,296 @@
+//! The model store shared by many replicas: PostgreSQL (`--store postgres://...`).
+//!
+//! Two tables hold what the data directory holds for one replica:
+//!
+//! ```text
+//! focusreg_models          id, current_version
+//! focusreg_model_versions  id, version, state, meta (VersionMeta as JSON), source (the upload),
+//!                          features (the prepared model, written by the replica that prepared it)
+//! ```
+//!
+//! Every write that changes what a replica serves (a new version, a state change, a new current
+//! version, a delete) sends `NOTIFY focusreg_models, '<id>'` in its transaction, so the others
+//! learn of it when it commits; [`watch`] listens for it, with a periodic poll as the fallback
+//! for a lost notification or connection. The replica that received an upload computes and
+//! stores its features; the others load them rather than computing them again.
+
+use std::sync::Arc;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use postgres::error::SqlState;
+use postgres::fallible_iterator::FallibleIterator;
+use postgres::{Client, NoTls};
+
+use super::store::{ModelStore, StoreError, StoredModel, StoredState, VersionMeta, verify_source};
+
+/// The notification channel.
+pub const CHANNEL: &str = "focusreg_models";
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS focusreg_models (
+    id TEXT PRIMARY KEY,
+    current_version BIGINT
+);
+CREATE TABLE IF NOT EXISTS focusreg_model_versions (
+    id TEXT NOT NULL REFERENCES focusreg_models (id) ON DELETE CASCADE,
+    version BIGINT NOT NULL,
+    state TEXT NOT NULL,
+    meta TEXT NOT NULL,
+    source BYTEA NOT NULL,
+    features BYTEA,
+    PRIMARY KEY (id, version)
+);";
+
+/// Serialises schema creation among replicas starting together (an arbitrary constant).
+const SCHEMA_LOCK: i64 = 0x666f_6375_7372_6567;
+
+/// A PostgreSQL-backed [`ModelStore`]. The connection is re-opened after it breaks.
+pub struct PgStore {
+    url: String,
+    client: Mutex<Option<Client>>,
+}
+
+fn db(e: postgres::Error) -> StoreError {
+    if e.code() == Some(&SqlState::UNIQUE_VIOLATION) {
+        return StoreError::Conflict(format!("another replica stored this version first: {e}"));
+    }
+    StoreError::Backend(format!(
+        "postgres: {}",
+        e.as_db_error().map_or_else(|| e.to_string(), |d| d.to_string())
+    ))
+}
+
+fn state_name(s: &StoredState) -> &'static str {
+    match s {
+        StoredState::Pending => "pending",
+        StoredState::Ready => "ready",
+        StoredState::Failed { .. } => "failed",
+    }
+}
+
+/// A URL names a PostgreSQL store.
+pub fn is_postgres_url(s: &str) -> bool {
+    s.starts_with("postgres://") || s.starts_with("postgresql://")
+}
+
+impl PgStore {
+    /// Connects and creates the tables if they are missing.
+    pub fn open(url: &str) -> Result<Self, StoreError> {
+        let store = Self { url: url.to_string(), client: Mutex::new(None) };
+        store.with(|c| {
+            let mut tx = c.transaction()?;
+            tx.execute("SELECT pg_advisory_xact_lock($1)", &[&SCHEMA_LOCK])?;
+            // Quiet about tables that already exist (every start but the first).
+            tx.batch_execute("SET LOCAL client_min_messages = warning")?;
+            tx.batch_execute(SCHEMA)?;
+            tx.commit()
+        })?;
+        Ok(store)
+    }
+
+    /// Runs `f` on the connection, connecting first if there is none; a broken connection is
+    /// dropped so that the next call connects again.
+    fn with<T>(&self, f: impl FnOnce(&mut Client) -> Result<T, postgres::Error>) -> Result<T, StoreError> {
+        let mut guard = self.client.lock().expect("store connection lock");
+        if guard.as_ref().is_none_or(|c| c.is_closed()) {
+            *guard = Some(Client::connect(&self.url, NoTls).map_err(db)?);
+        }
+        let client = guard.as_mut().expect("connected");
+        let out = f(client);
+        if client.is_closed() {
+            *guard = None;
+        }
+        out.map_err(db)
+    }
+
+    /// Runs `f` in a transaction that notifies the other replicas about `id` when it commits.
+    fn write_notify(
+        &self,
+        id: &str,
+        f: impl FnOnce(&mut postgres::Transaction<'_>) -> Result<u64, postgres::Error>,
+    ) -> Result<u64, StoreError> {
+        self.with(|c| {
+            let mut tx = c.transaction()?;
+            let n = f(&mut tx)?;
+            tx.execute("SELECT pg_notify($1, $2)", &[&CHANNEL, &id])?;
+            tx.commit()?;
+            Ok(n)
+        })
+    }
+}
+
+fn gone(id: &str, version: u64) -> StoreError {
+    StoreError::Corrupt {
+        path: format!("{id}/{version}"),
+        message: "this version is no longer stored (deleted by another replica?)".into(),
+    }
+}
+
+impl ModelStore for PgStore {
+    fn list(&self) -> Result<Vec<StoredModel>, StoreError> {
+        let rows = self.with(|c| {
+            c.query(
+                "SELECT m.id, m.current_version, v.version, v.meta
+                 FROM focusreg_models m LEFT JOIN focusreg_model_versions v USING (id)
+                 ORDER BY m.id, v.version",
+                &[],
+            )
+        })?;
+        let mut out: Vec<StoredModel> = Vec::new();
+        for row in rows {
+            let id: String = row.get(0);
+            let current: Option<i64> = row.get(1);
+            if out.last().is_none_or(|m| m.id != id) {
+                out.push(StoredModel {
+                    id: id.clone(),
+                    current: current.map(|v| v as u64),
+                    versions: Vec::new(),
+                    broken: Vec::new(),
+                });
+            }
+            let model = out.last_mut().expect("pushed");
+            let (Some(version), Some(meta)) = (row.get::<_, Option<i64>>(2), row.get::<_, Option<String>>(3))
+            else {
+                continue;
+            };
+            match serde_json::from_str::<VersionMeta>(&meta) {
+                Ok(m) => model.versions.push(m),
+                Err(e) => model.broken.push((version as u64, e.to_string())),
+            }
+        }
+        Ok(out)
+    }
+
+    fn put_version(&self, meta: &VersionMeta, source: &[u8]) -> Result<(), StoreError> {
+        let json = serde_json::to_string(meta).expect("metadata serialises");
+        self.write_notify(&meta.id, |tx| {
+            tx.execute("INSERT INTO focusreg_models (id) VALUES ($1) ON CONFLICT DO NOTHING", &[&meta.id])?;
+            tx.execute(
+                "INSERT INTO focusreg_model_versions (id, version, state, meta, source) VALUES ($1, $2, $3, $4, $5)",
+                &[&meta.id, &(meta.version as i64), &state_name(&meta.state), &json, &source],
+            )
+        })?;
+        Ok(())
+    }
+
+    fn update_meta(&self, meta: &VersionMeta) -> Result<(), StoreError> {
+        let json = serde_json::to_string(meta).expect("metadata serialises");
+        let n = self.write_notify(&meta.id, |tx| {
+            tx.execute(
+                "UPDATE focusreg_model_versions SET state = $3, meta = $4 WHERE id = $1 AND version = $2",
+                &[&meta.id, &(meta.version as i64), &state_name(&meta.state), &json],
+            )
+        })?;
+        if n == 0 { Err(gone(&meta.id, meta.version)) } else { Ok(()) }
+    }
+
+    fn put_features(&self, id: &str, version: u64, features: &[u8]) -> Result<(), StoreError> {
+        let n = self.with(|c| {
+            c.execute(
+                "UPDATE focusreg_model_versions SET features = $3 WHERE id = $1 AND version = $2",
+                &[&id, &(version as i64), &features],
+            )
+        })?;
+        if n == 0 { Err(gone(id, version)) } else { Ok(()) }
+    }
+
+    fn load_features(&self, id: &str, version: u64) -> Result<Option<Vec<u8>>, StoreError> {
+        let row = self.with(|c| {
+            c.query_opt(
+                "SELECT features FROM focusreg_model_versions WHERE id = $1 AND version = $2",
+                &[&id, &(version as i64)],
+            )
+        })?;
+        Ok(row.and_then(|r| r.get::<_, Option<Vec<u8>>>(0)))
+    }
+
+    fn load_source(&self, meta: &VersionMeta) -> Result<Vec<u8>, StoreError> {
+        let row = self.with(|c| {
+            c.query_opt(
+                "SELECT source FROM focusreg_model_versions WHERE id = $1 AND version = $2",
+                &[&meta.id, &(meta.version as i64)],
+            )
+        })?;
+        let bytes: Vec<u8> = row.ok_or_else(|| gone(&meta.id, meta.version))?.get(0);
+        verify_source(meta, bytes, &format!("{}/{}/source", meta.id, meta.version))
+    }
+
+    fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError> {
+        let n = self.write_notify(id, |tx| {
+            tx.execute(
+                "UPDATE focusreg_models SET current_version = $2 WHERE id = $1",
+                &[&id, &(version as i64)],
+            )
+        })?;
+        if n == 0 { Err(gone(id, version)) } else { Ok(()) }
+    }
+
+    fn remove_version(&self, id: &str, version: u64) -> Result<(), StoreError> {
+        // Never the served one, whoever marked it so in the meantime.
+        self.with(|c| {
+            c.execute(
+                "DELETE FROM focusreg_model_versions v USING focusreg_models m
+                 WHERE v.id = $1 AND v.version = $2 AND m.id = v.id
+                   AND m.current_version IS DISTINCT FROM v.version",
+                &[&id, &(version as i64)],
+            )
+        })?;
+        Ok(())
+    }
+
+    fn delete_model(&self, id: &str) -> Result<(), StoreError> {
+        self.write_notify(id, |tx| tx.execute("DELETE FROM focusreg_models WHERE id = $1", &[&id]))?;
+        Ok(())
+    }
+
+    fn shared(&self) -> bool {
+        true
+    }
+}
+
+/// A background thread that calls `on_change` when another replica changes the store: at
+/// once on a notification, and at least every `poll` otherwise (the bound on how stale a
+/// replica can be if a notification is lost). Stops when `stop` is set (checked every `poll`).
+pub fn watch(
+    url: &str,
+    poll: Duration,
+    stop: Arc<AtomicBool>,
+    on_change: impl Fn() + Send + 'static,
+) -> JoinHandle<()> {
+    let url = url.to_string();
+    std::thread::Builder::new()
+        .name("focusreg-store-watch".into())
+        .spawn(move || {
+            let mut conn: Option<Client> = None;
+            while !stop.load(Ordering::Relaxed) {
+                if conn.as_ref().is_none_or(|c| c.is_closed()) {
+                    conn = Client::connect(&url, NoTls)
+                        .and_then(|mut c| c.batch_execute(&format!("LISTEN {CHANNEL}")).map(|_| c))
+                        .inspect_err(|e| tracing::warn!("store notifications unavailable, polling: {e}"))
+                        .ok();
+                }
+                match conn.as_mut() {
+                    Some(c) => {
+                        let first = c.notifications().timeout_iter(poll).next();
+                        match first {
+                            // Take whatever else arrived together: one reload covers them all.
+                            Ok(Some(_)) => while let Ok(Some(_)) = c.notifications().iter().next() {},
+                            Ok(None) => {}
+                            Err(e) => {
+                                tracing::warn!("store notifications: {e}");
+                                conn = None;
+                            }
+                        }
+                    }
+                    None => std::thread::sleep(poll),
+                }
+                if !stop.load(Ordering::Relaxed) {
+                    on_change();
+                }
+            }
+        })
+        .expect("spawn store watch thread")
+}
