@@ -7,6 +7,7 @@ mod client;
 mod common;
 mod eval;
 mod load;
+mod load_plot;
 mod register;
 mod serve;
 mod synth;
@@ -29,6 +30,8 @@ enum Command {
     Client(client::Args),
     /// Bounded gRPC load against a running server: closed-loop sweep or open-loop rate.
     Load(load::Args),
+    /// Plot `focusreg load` CSVs (throughput and p50 / p99 latency against concurrency) as a PNG.
+    LoadPlot(load_plot::Args),
     /// Register a CAD model in one scene and print every instance's pose as JSON.
     Register(register::Args),
     /// Register every scene of a bench set, write predictions, report times and scores.
@@ -60,6 +63,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Serve(cfg) => serve::run(cfg),
         Command::Client(a) => client::run(a),
         Command::Load(a) => load::run(a),
+        Command::LoadPlot(a) => load_plot::run(a),
         Command::Register(a) => register::run(a),
         Command::Bench(a) => bench::run(a),
         Command::BenchKernels(a) => bench_kernels::run(a),

@@ -1,0 +1,116 @@
+//! `focusreg load` against a real server, in short bounded runs (the long ones are documented
+//! in BENCHMARKS.md): a closed-loop sweep writing its CSV and PNG, and an open-loop run that
+//! samples the server's memory and loses no request (the CI version of the soak).
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+
+use common::*;
+
+/// Runs `focusreg load` and returns its standard output.
+fn load(server: &Server, set: &Path, extra: &[&str]) -> String {
+    let out = Command::new(BIN)
+        .args(["load", "--server", &server.grpc_url(), "--http", &format!("http://{}", server.http)])
+        .args(["--model", "nut", "--object", "nut", "--set"])
+        .arg(set)
+        .args(extra)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run focusreg load");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "focusreg load failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+/// The CSV as (header, rows of fields).
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).expect("read csv");
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().split(',').map(String::from).collect();
+    (header, lines.map(|l| l.split(',').map(String::from).collect()).collect())
+}
+
+fn field<'a>(header: &[String], row: &'a [String], name: &str) -> &'a str {
+    &row[header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}"))]
+}
+
+#[test]
+fn closed_loop_sweep_writes_csv_histogram_and_plot() {
+    let tmp = tempfile::tempdir().unwrap();
+    let set = SynthSet::make(&tmp.path().join("set"), 2, 11);
+    let server = Server::start_ready(&tmp.path().join("data"), &[]);
+    upload_ready(server.http, "nut", &set.model_bytes());
+    let (csv, png) = (tmp.path().join("sweep.csv"), tmp.path().join("sweep.png"));
+    let stdout = load(
+        &server,
+        &set.root,
+        &["--concurrency", "1,2", "--requests", "3", "--duration-s", "120", "--csv", csv.to_str().unwrap()],
+    );
+    eprintln!("{stdout}");
+    // The plot from the CSV, as sweep.sh draws batch 1 against dynamic batching.
+    let out = Command::new(BIN).arg("load-plot").arg(&csv).arg("--out").arg(&png).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let png = std::fs::read(&png).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+
+    let (header, rows) = read_csv(&csv);
+    assert_eq!(rows.len(), 2, "one row per concurrency level");
+    for (row, clients) in rows.iter().zip(["1", "2"]) {
+        assert_eq!(field(&header, row, "mode"), "closed");
+        assert_eq!(field(&header, row, "clients"), clients);
+        assert_eq!(field(&header, row, "sent"), "3");
+        assert_eq!(field(&header, row, "ok"), "3", "every request answered: {row:?}");
+        assert_eq!(field(&header, row, "error_rate"), "0.0000");
+        let tp: f64 = field(&header, row, "throughput_rps").parse().unwrap();
+        let (p50, p99): (f64, f64) =
+            (field(&header, row, "p50_ms").parse().unwrap(), field(&header, row, "p99_ms").parse().unwrap());
+        assert!(tp > 0.0 && p50 > 0.0 && p99 >= p50, "{row:?}");
+        // The server's batch sizes over this level: each request's scene work is batched, so
+        // the scene histogram counts at least one batch per request stage.
+        let hist = field(&header, row, "batch_hist_scene");
+        let batches: f64 =
+            hist.split(' ').map(|b| b.split_once(':').unwrap().1.parse::<f64>().unwrap()).sum();
+        assert!(batches >= 3.0, "scene batches {hist:?}");
+        assert!(!field(&header, row, "batch_hist_match").is_empty());
+    }
+}
+
+/// `--duration-s` and `--rate` of the short soak (a few registrations on a CI machine).
+const SOAK_S: &str = "30";
+
+#[test]
+fn open_loop_short_soak_loses_nothing_and_samples_memory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let set = SynthSet::make(&tmp.path().join("set"), 2, 12);
+    let server = Server::start_ready(&tmp.path().join("data"), &[]);
+    upload_ready(server.http, "nut", &set.model_bytes());
+    let (csv, rss) = (tmp.path().join("soak.csv"), tmp.path().join("rss.csv"));
+    let stdout = load(
+        &server,
+        &set.root,
+        &[
+            ["--rate", "0.3", "--requests", "1000", "--duration-s", SOAK_S, "--rss-every-s", "2"].as_slice(),
+            &["--csv", csv.to_str().unwrap(), "--rss-csv", rss.to_str().unwrap()],
+        ]
+        .concat(),
+    );
+    eprintln!("{stdout}");
+    assert!(stdout.contains("lost requests (sent, not answered OK): 0"), "{stdout}");
+    // The run is bounded by its duration, not the request count: 30 s at 0.3/s.
+    let (header, rows) = read_csv(&csv);
+    assert_eq!(rows.len(), 1);
+    let sent: usize = field(&header, &rows[0], "sent").parse().unwrap();
+    assert!((5..=11).contains(&sent), "{sent} requests issued in {SOAK_S} s at 0.3/s");
+    assert_eq!(field(&header, &rows[0], "mode"), "open");
+    let samples = std::fs::read_to_string(&rss).unwrap();
+    let values: Vec<f64> =
+        samples.lines().skip(1).map(|l| l.split(',').nth(1).unwrap().parse().unwrap()).collect();
+    assert!(values.len() >= 5, "resident memory sampled: {samples}");
+    assert!(values.iter().all(|&v| v > 1e6), "a real resident size: {samples}");
+}
