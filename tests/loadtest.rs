@@ -81,7 +81,7 @@ fn closed_loop_sweep_writes_csv_histogram_and_plot() {
     }
 }
 
-/// `--duration-s` and `--rate` of the short soak (a few registrations on a CI machine).
+/// `--duration-s` of the short soak (at 0.2 requests/s: a few registrations on a CI machine).
 const SOAK_S: &str = "30";
 
 #[test]
@@ -95,18 +95,18 @@ fn open_loop_short_soak_loses_nothing_and_samples_memory() {
         &server,
         &set.root,
         &[
-            ["--rate", "0.3", "--requests", "1000", "--duration-s", SOAK_S, "--rss-every-s", "2"].as_slice(),
+            ["--rate", "0.2", "--requests", "1000", "--duration-s", SOAK_S, "--rss-every-s", "2"].as_slice(),
             &["--csv", csv.to_str().unwrap(), "--rss-csv", rss.to_str().unwrap()],
         ]
         .concat(),
     );
     eprintln!("{stdout}");
     assert!(stdout.contains("lost requests (sent, not answered OK): 0"), "{stdout}");
-    // The run is bounded by its duration, not the request count: 30 s at 0.3/s.
+    // The run is bounded by its duration, not the request count: due at 0, 5, ..., 30 s.
     let (header, rows) = read_csv(&csv);
     assert_eq!(rows.len(), 1);
     let sent: usize = field(&header, &rows[0], "sent").parse().unwrap();
-    assert!((5..=11).contains(&sent), "{sent} requests issued in {SOAK_S} s at 0.3/s");
+    assert!((6..=7).contains(&sent), "{sent} requests issued in {SOAK_S} s at 0.2/s");
     assert_eq!(field(&header, &rows[0], "mode"), "open");
     let samples = std::fs::read_to_string(&rss).unwrap();
     let values: Vec<f64> =

@@ -106,9 +106,15 @@ pub fn plot(series: &[Series], out: &Path) -> anyhow::Result<()> {
         .caption("latency: p50 (solid), p99 (dashed)", ("sans-serif", 24))
         .margin(12)
         .x_label_area_size(40)
-        .y_label_area_size(60)
+        .y_label_area_size(75)
         .build_cartesian_2d(0.0..x_max, 0.0..lat_max)?;
-    chart.configure_mesh().x_desc(x_label).y_desc("ms").label_style(("sans-serif", 15)).draw()?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc("ms")
+        .y_label_formatter(&|v| format!("{v:.0}"))
+        .label_style(("sans-serif", 15))
+        .draw()?;
     for (k, s) in series.iter().enumerate() {
         let c = colors[k % colors.len()];
         let p50: Vec<(f64, f64)> =
