@@ -294,10 +294,9 @@ impl Registry {
     pub fn get_ready(&self, id: &str) -> Result<Served, ServiceError> {
         let records = self.records.read().expect("registry lock");
         let r = records.get(id).ok_or_else(|| ServiceError::NotFound(id.to_string()))?;
-        r.serving.clone().ok_or_else(|| ServiceError::NotReady {
-            id: id.to_string(),
-            state: state_name(&r.newest.state).into(),
-        })
+        r.serving
+            .clone()
+            .ok_or_else(|| ServiceError::NotReady { id: id.to_string(), state: status_of(r).into() })
     }
 
     pub fn get(&self, id: &str) -> Result<ModelView, ServiceError> {
@@ -419,7 +418,12 @@ fn state_name(s: &StoredState) -> &'static str {
 }
 
 fn status_of(r: &Record) -> &'static str {
-    if r.serving.is_some() { "ready" } else { state_name(&r.newest.state) }
+    match (&r.serving, &r.newest.state) {
+        (Some(_), _) => "ready",
+        // Ready in a shared store, its features not loaded here yet: not servable here.
+        (None, StoredState::Ready) => "pending",
+        (None, s) => state_name(s),
+    }
 }
 
 fn view_of(id: &str, r: &Record) -> ModelView {
