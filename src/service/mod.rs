@@ -7,6 +7,7 @@
 //! registry.rs         models: versions, background preparation, atomic swap
 //! store.rs            where models persist (local data directory)
 //! viewer.rs           the web viewer at /ui (embedded page, three.js) and its point endpoints
+//! pg_store.rs         the store shared by many replicas (PostgreSQL, LISTEN/NOTIFY)
 //! ```
 
 pub mod config;
@@ -15,6 +16,7 @@ pub mod error;
 pub mod grpc;
 pub mod http;
 pub mod metrics;
+pub mod pg_store;
 pub mod proto;
 pub mod registry;
 pub mod scene_input;
