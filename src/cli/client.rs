@@ -7,13 +7,26 @@ use anyhow::Context;
 use clap::{Args as ClapArgs, Subcommand};
 use focusreg::service::proto::registration_service_client::RegistrationServiceClient;
 use focusreg::service::proto::{self, register_chunk, upload_model_chunk};
-use tonic::transport::Channel;
+use tonic::metadata::{Ascii, MetadataValue};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Identity};
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
     /// gRPC address of the server.
     #[arg(long, env = "FOCUSREG_SERVER", default_value = "http://127.0.0.1:50051", global = true)]
     server: String,
+    /// API key sent as `authorization: Bearer <key>` (prefer the environment variable).
+    #[arg(long, env = "FOCUSREG_API_KEY", hide_env_values = true, global = true)]
+    api_key: Option<String>,
+    /// CA certificate (PEM) that signed the server's certificate: connect over TLS (use an
+    /// `https://` server address).
+    #[arg(long, env = "FOCUSREG_TLS_CA", global = true)]
+    tls_ca: Option<PathBuf>,
+    /// Client certificate (PEM) for a server that requires mutual TLS; with `--tls-client-key`.
+    #[arg(long, env = "FOCUSREG_TLS_CLIENT_CERT", global = true, requires = "tls_client_key")]
+    tls_client_cert: Option<PathBuf>,
+    #[arg(long, env = "FOCUSREG_TLS_CLIENT_KEY", global = true, requires = "tls_client_cert")]
+    tls_client_key: Option<PathBuf>,
     #[command(subcommand)]
     command: ClientCommand,
 }
@@ -56,11 +69,28 @@ const CHUNK: usize = 1 << 20;
 pub fn run(args: Args) -> anyhow::Result<()> {
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     rt.block_on(async move {
-        let channel = Channel::from_shared(args.server.clone())?
-            .connect()
-            .await
-            .with_context(|| format!("connecting to {}", args.server))?;
-        let mut client = RegistrationServiceClient::new(channel).max_decoding_message_size(256 << 20);
+        let mut endpoint = Channel::from_shared(args.server.clone())?;
+        if let Some(ca) = &args.tls_ca {
+            let read = |p: &PathBuf| std::fs::read(p).with_context(|| format!("reading {}", p.display()));
+            let mut tls = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca)?));
+            if let (Some(cert), Some(key)) = (&args.tls_client_cert, &args.tls_client_key) {
+                tls = tls.identity(Identity::from_pem(read(cert)?, read(key)?));
+            }
+            endpoint = endpoint.tls_config(tls)?;
+        }
+        let channel = endpoint.connect().await.with_context(|| format!("connecting to {}", args.server))?;
+        let auth: Option<MetadataValue<Ascii>> = match &args.api_key {
+            Some(k) => Some(format!("Bearer {k}").parse().context("the API key must be printable ASCII")?),
+            None => None,
+        };
+        let mut client =
+            RegistrationServiceClient::with_interceptor(channel, move |mut req: tonic::Request<()>| {
+                if let Some(v) = &auth {
+                    req.metadata_mut().insert("authorization", v.clone());
+                }
+                Ok(req)
+            })
+            .max_decoding_message_size(256 << 20);
         match args.command {
             ClientCommand::Upload { id, file, wait } => {
                 let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;

@@ -7,8 +7,10 @@ use std::time::Duration;
 
 use clap::Args;
 
+use super::auth::ApiKeys;
 use super::registry::RegistryLimits;
 use super::scheduler::SchedulerConfig;
+use super::tls::TlsFiles;
 
 /// `focusreg serve` settings.
 #[derive(Args, Debug, Clone)]
@@ -68,6 +70,24 @@ pub struct ServeConfig {
     /// Log as JSON lines instead of text.
     #[arg(long, env = "FOCUSREG_LOG_JSON")]
     pub log_json: bool,
+    /// API keys, one `role:key` per line (roles `admin`, `client`; `#` comments). With no key
+    /// configured here or in `FOCUSREG_API_KEYS`, access control is off.
+    #[arg(long, env = "FOCUSREG_API_KEYS_FILE")]
+    pub api_keys_file: Option<PathBuf>,
+    /// API keys as `role:key` entries separated by commas (prefer the environment variable:
+    /// a flag shows in the process list).
+    #[arg(long, env = "FOCUSREG_API_KEYS", hide_env_values = true)]
+    pub api_keys: Option<String>,
+    /// TLS certificate chain (PEM) of both listeners; with `--tls-key`, turns TLS on.
+    #[arg(long, env = "FOCUSREG_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM, PKCS#8 / PKCS#1 / SEC1).
+    #[arg(long, env = "FOCUSREG_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// CA certificate (PEM) of client certificates: mutual TLS, clients without a certificate
+    /// signed by it are refused during the handshake (gRPC and HTTP).
+    #[arg(long, env = "FOCUSREG_TLS_CLIENT_CA", requires = "tls_cert")]
+    pub tls_client_ca: Option<PathBuf>,
 }
 
 impl ServeConfig {
@@ -93,6 +113,20 @@ impl ServeConfig {
             max_vertices: self.max_model_vertices,
             max_faces: self.max_model_faces,
         }
+    }
+
+    /// The configured API keys (empty: access control off).
+    pub fn api_keys(&self) -> Result<ApiKeys, String> {
+        ApiKeys::load(self.api_keys_file.as_deref(), self.api_keys.as_deref())
+    }
+
+    /// The TLS files, when TLS is on.
+    pub fn tls(&self) -> Option<TlsFiles> {
+        Some(TlsFiles {
+            cert: self.tls_cert.clone()?,
+            key: self.tls_key.clone()?,
+            client_ca: self.tls_client_ca.clone(),
+        })
     }
 
     pub fn default_timeout(&self) -> Duration {

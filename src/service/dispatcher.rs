@@ -117,8 +117,11 @@ impl Dispatcher {
                 retry_after: Duration::from_secs(1),
             })?;
         let _inflight = InflightGuard::new(&self.inflight);
-        let served = self.registry.get_ready(&call.model_id)?;
         let deadline = call.deadline.unwrap_or_else(|| Instant::now() + self.config.default_timeout);
+        if super::faults::panic_requested(&call.model_id) {
+            QueuedRunner::new(&self.scheduler, deadline).scene(SceneWork::InjectedPanic, 1).await?;
+        }
+        let served = self.registry.get_ready(&call.model_id)?;
         let opts = RegisterOptions {
             max_instances: call
                 .max_instances
@@ -245,6 +248,10 @@ impl Dispatcher {
         .map_err(|e| ServiceError::Internal(format!("warm-up: {e}")))?;
         let model = Arc::new(model.map_err(|e| ServiceError::Internal(format!("warm-up model: {e}")))?);
         let runner = QueuedRunner::new(&self.scheduler, Instant::now() + Duration::from_secs(120));
+        // Within the configured scene limit however small it is: the warm-up must not stop a
+        // server whose clients send small scenes.
+        let step = points.len().div_ceil(self.scheduler.config().max_scene_points.max(1)).max(1);
+        let points: Vec<_> = points.into_iter().step_by(step).collect();
         let input = SceneInput::XyzF32(super::scene_input::pack_xyz_f32(&points).into());
         let n = input.approx_points();
         let SceneOut::Prepared(scene) = runner

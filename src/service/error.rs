@@ -37,6 +37,12 @@ pub enum ServiceError {
     Cancelled,
     #[error("internal error: {0}")]
     Internal(String),
+    /// No API key, or one the server does not know.
+    #[error("unauthenticated: {0}")]
+    Unauthenticated(String),
+    /// A known API key whose role may not do this.
+    #[error("permission denied: {0}")]
+    PermissionDenied(String),
 }
 
 impl ServiceError {
@@ -54,6 +60,8 @@ impl ServiceError {
             // nginx's "client closed request": nobody sees it, but logs and metrics do.
             ServiceError::Cancelled => StatusCode::from_u16(499).expect("499 is a valid status"),
             ServiceError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            ServiceError::Unauthenticated(_) => StatusCode::UNAUTHORIZED,
+            ServiceError::PermissionDenied(_) => StatusCode::FORBIDDEN,
         }
     }
 
@@ -70,6 +78,8 @@ impl ServiceError {
             ServiceError::DeadlineExceeded(_) => tonic::Code::DeadlineExceeded,
             ServiceError::Cancelled => tonic::Code::Cancelled,
             ServiceError::Internal(_) => tonic::Code::Internal,
+            ServiceError::Unauthenticated(_) => tonic::Code::Unauthenticated,
+            ServiceError::PermissionDenied(_) => tonic::Code::PermissionDenied,
         }
     }
 
@@ -94,6 +104,8 @@ impl ServiceError {
             ServiceError::DeadlineExceeded(_) => "deadline_exceeded",
             ServiceError::Cancelled => "cancelled",
             ServiceError::Internal(_) => "internal",
+            ServiceError::Unauthenticated(_) => "unauthenticated",
+            ServiceError::PermissionDenied(_) => "permission_denied",
         }
     }
 }
@@ -158,6 +170,8 @@ mod tests {
             (ServiceError::DeadlineExceeded("in queue".into()), 504, tonic::Code::DeadlineExceeded),
             (ServiceError::Cancelled, 499, tonic::Code::Cancelled),
             (ServiceError::Internal("bug".into()), 500, tonic::Code::Internal),
+            (ServiceError::Unauthenticated("no key".into()), 401, tonic::Code::Unauthenticated),
+            (ServiceError::PermissionDenied("client".into()), 403, tonic::Code::PermissionDenied),
         ];
         for (e, http, grpc) in cases {
             assert_eq!(e.http_status().as_u16(), http, "{e:?}");

@@ -9,6 +9,7 @@ use bytes::{Bytes, BytesMut};
 use tokio_stream::StreamExt;
 use tonic::{Request, Response, Status, Streaming};
 
+use super::auth::{ApiKeys, Role};
 use super::dispatcher::{Dispatcher, RegisterCall, RegisterReply};
 use super::error::ServiceError;
 use super::metrics;
@@ -80,14 +81,29 @@ struct CallDeadline(Instant);
 /// * a unary message over `max_request_bytes`: tonic's decoder answers OUT_OF_RANGE; it is
 ///   RESOURCE_EXHAUSTED (413 over HTTP) like every other size limit, and counted. (No
 ///   [`ServiceError`] maps to OUT_OF_RANGE, so an answer with that code is tonic's.)
+///
+/// It is also where access control happens, before the call's message is read: the
+/// `authorization` metadata (`Bearer <key>`) must carry a key of the role the RPC needs
+/// (`UploadModel`, `DeleteModel`: admin; the others: client), else UNAUTHENTICATED or
+/// PERMISSION_DENIED.
 #[derive(Debug, Clone)]
 pub struct CallBoundary<S> {
     inner: S,
+    keys: Arc<ApiKeys>,
 }
 
 impl<S> CallBoundary<S> {
-    pub fn new(inner: S) -> Self {
-        Self { inner }
+    pub fn new(inner: S, keys: Arc<ApiKeys>) -> Self {
+        Self { inner, keys }
+    }
+}
+
+/// The role an RPC needs.
+fn role_of_rpc(rpc: &str) -> Role {
+    match rpc {
+        "Register" | "RegisterStream" | "ListModels" | "GetModel" => Role::Client,
+        // Uploads, deletes and anything unknown.
+        _ => Role::Admin,
     }
 }
 
@@ -129,6 +145,11 @@ where
     fn call(&mut self, mut req: axum::http::Request<B>) -> Self::Future {
         let t0 = Instant::now();
         let rpc = rpc_name(req.uri().path());
+        let presented = req.headers().get(axum::http::header::AUTHORIZATION).map(|v| v.as_bytes());
+        if let Err(e) = self.keys.authorize(presented, role_of_rpc(rpc)) {
+            let status = observe::<()>(rpc, t0, Err(e)).expect_err("an error");
+            return Box::pin(async move { Ok(status.into_http()) });
+        }
         let deadline = req
             .headers()
             .get("grpc-timeout")

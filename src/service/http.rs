@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{DefaultBodyLimit, Path, Query, State};
-use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post, put};
 use axum::{Json, Router};
@@ -15,6 +15,7 @@ use bytes::Bytes;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, OpenApi, ToSchema};
 
+use super::auth::{ApiKeys, Role};
 use super::dispatcher::{Dispatcher, Health, RegisterCall, RegisterReply};
 use super::error::ServiceError;
 use super::metrics;
@@ -29,6 +30,8 @@ pub struct HttpState {
     pub dispatcher: Arc<Dispatcher>,
     /// Largest scene body of a registration, in bytes.
     pub max_request_bytes: usize,
+    /// API keys of the `/v1` routes (empty: access control off).
+    pub keys: Arc<ApiKeys>,
 }
 
 /// An error body: `{"error": "...", "kind": "invalid_argument"}`.
@@ -52,6 +55,9 @@ impl IntoResponse for ApiError {
             && let Ok(v) = HeaderValue::from_str(&after.as_secs().max(1).to_string())
         {
             resp.headers_mut().insert(header::RETRY_AFTER, v);
+        }
+        if matches!(e, ServiceError::Unauthenticated(_)) {
+            resp.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         }
         resp
     }
@@ -298,11 +304,34 @@ async fn openapi() -> Json<utoipa::openapi::OpenApi> {
     Json(ApiDoc::openapi())
 }
 
+/// Access control of the `/v1` routes, before any body is read: uploads and deletes need the
+/// admin role, everything else the client role.
+async fn authorize(
+    State(keys): State<Arc<ApiKeys>>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let t0 = Instant::now();
+    let (needed, route) = match (req.method().clone(), req.uri().path()) {
+        (Method::PUT, _) => (Role::Admin, "PUT /v1/models/{id}"),
+        (Method::DELETE, _) => (Role::Admin, "DELETE /v1/models/{id}"),
+        (Method::POST, _) => (Role::Client, "POST /v1/models/{id}/register"),
+        (_, "/v1/models") => (Role::Client, "GET /v1/models"),
+        _ => (Role::Client, "GET /v1/models/{id}"),
+    };
+    let presented = req.headers().get(header::AUTHORIZATION).map(HeaderValue::as_bytes);
+    match keys.authorize(presented, needed) {
+        Ok(_) => next.run(req).await,
+        Err(e) => observe::<()>(route, t0, Err(e)).expect_err("an error").into_response(),
+    }
+}
+
 /// The router. Scene bodies are bounded by `state.max_request_bytes`, uploads by the
 /// registry's upload limit.
 pub fn router(state: HttpState) -> Router {
     let upload_limit = state.dispatcher.registry().limits().max_upload_bytes;
     let max_request_bytes = state.max_request_bytes;
+    let keys = Arc::clone(&state.keys);
     Router::new()
         .route("/v1/models", get(list_models))
         .route(
@@ -310,6 +339,8 @@ pub fn router(state: HttpState) -> Router {
             put(upload_model).layer(DefaultBodyLimit::max(upload_limit)).get(get_model).delete(delete_model),
         )
         .route("/v1/models/{id}/register", post(register).layer(DefaultBodyLimit::max(max_request_bytes)))
+        // Health, metrics and the API description stay open (probes and scrapers carry no key).
+        .route_layer(axum::middleware::from_fn_with_state(keys, authorize))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics_text))

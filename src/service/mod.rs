@@ -8,9 +8,11 @@
 //! store.rs            where models persist (local data directory)
 //! ```
 
+pub mod auth;
 pub mod config;
 pub mod dispatcher;
 pub mod error;
+pub mod faults;
 pub mod grpc;
 pub mod http;
 pub mod metrics;
@@ -20,3 +22,4 @@ pub mod scene_input;
 pub mod scheduler;
 pub mod server;
 pub mod store;
+pub mod tls;

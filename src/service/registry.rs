@@ -24,6 +24,32 @@ pub struct RegistryLimits {
     pub max_faces: usize,
 }
 
+impl RegistryLimits {
+    /// How uploads are read: at most `max_vertices` points and `max_faces` faces.
+    pub fn read_options(&self) -> ReadOptions {
+        ReadOptions { max_points: self.max_vertices, max_faces: self.max_faces, ..ReadOptions::default() }
+    }
+}
+
+/// Decodes a model upload (size limit, format detection, parsing within the vertex and face
+/// limits) without storing anything: the upload path up to the store, and a fuzz target.
+pub fn decode_upload(
+    bytes: &[u8],
+    format: Option<Format>,
+    limits: &RegistryLimits,
+) -> Result<(Shape, Format), ServiceError> {
+    if bytes.len() > limits.max_upload_bytes {
+        return Err(ServiceError::TooLarge {
+            what: "model upload".into(),
+            size: bytes.len() as u64,
+            limit: limits.max_upload_bytes as u64,
+        });
+    }
+    let shape = read_bytes(bytes, format, &limits.read_options())?;
+    let detected = crate::cloud::detect_format(bytes, format)?;
+    Ok((shape, detected))
+}
+
 /// The served version of a model.
 #[derive(Clone)]
 pub struct Served {
@@ -115,7 +141,14 @@ impl Registry {
             if let Some(cur) = stored.current.and_then(|v| stored.versions.iter().find(|m| m.version == v)) {
                 match reg.load_served(cur) {
                     Ok(Some(served)) => record.serving = Some(served),
-                    Ok(None) => tasks.extend(reg.recompute_task(cur)),
+                    Ok(None) => match reg.recompute_task(cur) {
+                        Ok(task) => tasks.push(task),
+                        // The source cannot be prepared again (corrupt): the model is failed.
+                        Err(reason) if cur.version == newest.version => {
+                            record.newest.state = StoredState::Failed { reason }
+                        }
+                        Err(_) => {}
+                    },
                     Err(reason) => {
                         tracing::error!(id = %cur.id, version = cur.version, "stored model unusable: {reason}");
                         reg.mark_failed_meta(cur, &reason);
@@ -126,9 +159,13 @@ impl Registry {
                 }
             }
             if newest.state == StoredState::Pending
+                && record.newest.state == StoredState::Pending
                 && record.serving.as_ref().is_none_or(|s| s.meta.version != newest.version)
             {
-                tasks.extend(reg.recompute_task(&newest));
+                match reg.recompute_task(&newest) {
+                    Ok(task) => tasks.push(task),
+                    Err(reason) => record.newest.state = StoredState::Failed { reason },
+                }
             }
             reg.records.write().expect("registry lock").insert(stored.id.clone(), record);
         }
@@ -150,16 +187,18 @@ impl Registry {
         }
     }
 
-    fn recompute_task(&self, meta: &VersionMeta) -> Option<PrepareTask> {
+    /// The task that prepares a stored version again; when its source is unusable, the version
+    /// is marked failed in the store and the reason returned.
+    fn recompute_task(&self, meta: &VersionMeta) -> Result<PrepareTask, String> {
         match self.store.load_source(meta).map_err(|e| e.to_string()).and_then(|bytes| {
             read_bytes(&bytes, Format::from_extension(&meta.source_format), &self.read_options())
                 .map_err(|e| e.to_string())
         }) {
-            Ok(shape) => Some(PrepareTask { meta: meta.clone(), source: Arc::new(shape) }),
+            Ok(shape) => Ok(PrepareTask { meta: meta.clone(), source: Arc::new(shape) }),
             Err(reason) => {
                 tracing::error!(id = %meta.id, version = meta.version, "stored source unusable: {reason}");
                 self.mark_failed_meta(meta, &reason);
-                None
+                Err(format!("stored source: {reason}"))
             }
         }
     }
@@ -173,11 +212,7 @@ impl Registry {
     }
 
     fn read_options(&self) -> ReadOptions {
-        ReadOptions {
-            max_points: self.limits.max_vertices,
-            max_faces: self.limits.max_faces,
-            ..ReadOptions::default()
-        }
+        self.limits.read_options()
     }
 
     /// Validates an upload, stores it as a new pending version and returns the task that
@@ -189,15 +224,7 @@ impl Registry {
         format: Option<Format>,
     ) -> Result<(ModelView, PrepareTask), ServiceError> {
         validate_id(id)?;
-        if bytes.len() > self.limits.max_upload_bytes {
-            return Err(ServiceError::TooLarge {
-                what: "model upload".into(),
-                size: bytes.len() as u64,
-                limit: self.limits.max_upload_bytes as u64,
-            });
-        }
-        let shape = read_bytes(bytes, format, &self.read_options())?;
-        let detected = crate::cloud::detect_format(bytes, format)?;
+        let (shape, detected) = decode_upload(bytes, format, &self.limits)?;
         let (num_vertices, num_faces) = match &shape {
             Shape::Mesh(m) => (m.vertices.len() as u64, m.faces.len() as u64),
             Shape::Cloud(c) => (c.len() as u64, 0),
@@ -243,11 +270,19 @@ impl Registry {
     /// swaps the version in; on failure the version is marked failed and the served one stays.
     pub fn complete(&self, task: PrepareTask) {
         let PrepareTask { mut meta, source } = task;
-        let prepared = match &*source {
-            Shape::Mesh(m) => PreparedModel::prepare(m, &self.params),
-            Shape::Cloud(c) => PreparedModel::prepare_cloud(c, &self.params),
-        };
-        let result = prepared.map_err(|e| e.to_string()).and_then(|model| {
+        let delay = super::faults::prepare_delay();
+        if !delay.is_zero() {
+            tracing::warn!(id = %meta.id, ?delay, "test fault: delaying the preparation");
+            std::thread::sleep(delay);
+        }
+        // A panic while preparing (a bug on some input) fails this version, not the process,
+        // and never leaves it pending for ever.
+        let prepared = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match &*source {
+            Shape::Mesh(m) => PreparedModel::prepare(m, &self.params).map_err(|e| e.to_string()),
+            Shape::Cloud(c) => PreparedModel::prepare_cloud(c, &self.params).map_err(|e| e.to_string()),
+        }))
+        .unwrap_or_else(|_| Err("internal error: model preparation panicked".into()));
+        let result = prepared.and_then(|model| {
             self.store.put_features(&meta.id, meta.version, &encode(&model)).map_err(|e| e.to_string())?;
             Ok(model)
         });
@@ -287,6 +322,7 @@ impl Registry {
 
     /// The served model of `id`.
     pub fn get_ready(&self, id: &str) -> Result<Served, ServiceError> {
+        validate_id(id)?;
         let records = self.records.read().expect("registry lock");
         let r = records.get(id).ok_or_else(|| ServiceError::NotFound(id.to_string()))?;
         r.serving.clone().ok_or_else(|| ServiceError::NotReady {
@@ -296,6 +332,7 @@ impl Registry {
     }
 
     pub fn get(&self, id: &str) -> Result<ModelView, ServiceError> {
+        validate_id(id)?;
         let records = self.records.read().expect("registry lock");
         records.get(id).map(|r| view_of(id, r)).ok_or_else(|| ServiceError::NotFound(id.to_string()))
     }
@@ -439,6 +476,90 @@ mod tests {
         }
         assert!(matches!(reg.begin_upload("d", &stl("box"), None), Err(ServiceError::TooLarge { .. })));
         assert_eq!(reg.list().len(), 3);
+    }
+
+    /// A store on a disk that fills up: writes of sources or of features fail with ENOSPC.
+    struct FullDisk {
+        inner: FsStore,
+        sources_fail: std::sync::atomic::AtomicBool,
+        features_fail: std::sync::atomic::AtomicBool,
+    }
+
+    fn enospc(what: &str) -> StoreError {
+        StoreError::Io { path: what.into(), source: std::io::Error::from_raw_os_error(28) }
+    }
+
+    impl ModelStore for FullDisk {
+        fn list(&self) -> Result<Vec<crate::service::store::StoredModel>, StoreError> {
+            self.inner.list()
+        }
+        fn put_version(&self, meta: &VersionMeta, source: &[u8]) -> Result<(), StoreError> {
+            if self.sources_fail.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(enospc("source"));
+            }
+            self.inner.put_version(meta, source)
+        }
+        fn update_meta(&self, meta: &VersionMeta) -> Result<(), StoreError> {
+            self.inner.update_meta(meta)
+        }
+        fn put_features(&self, id: &str, version: u64, features: &[u8]) -> Result<(), StoreError> {
+            if self.features_fail.load(std::sync::atomic::Ordering::Relaxed) {
+                return Err(enospc("features"));
+            }
+            self.inner.put_features(id, version, features)
+        }
+        fn load_features(&self, id: &str, version: u64) -> Result<Option<Vec<u8>>, StoreError> {
+            self.inner.load_features(id, version)
+        }
+        fn load_source(&self, meta: &VersionMeta) -> Result<Vec<u8>, StoreError> {
+            self.inner.load_source(meta)
+        }
+        fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError> {
+            self.inner.set_current(id, version)
+        }
+        fn remove_version(&self, id: &str, version: u64) -> Result<(), StoreError> {
+            self.inner.remove_version(id, version)
+        }
+        fn delete_model(&self, id: &str) -> Result<(), StoreError> {
+            self.inner.delete_model(id)
+        }
+    }
+
+    #[test]
+    fn a_full_disk_fails_the_upload_cleanly_and_keeps_the_served_version() {
+        use std::sync::atomic::Ordering::Relaxed;
+        let dir = tempfile::tempdir().unwrap();
+        let store = Arc::new(FullDisk {
+            inner: FsStore::open(dir.path()).unwrap(),
+            sources_fail: false.into(),
+            features_fail: false.into(),
+        });
+        let (reg, _) = Registry::open(store.clone(), limits(), PrepareParams::default()).unwrap();
+        let (_, t) = reg.begin_upload("nut", &stl("nut"), None).unwrap();
+        reg.complete(t);
+        // The source of a new version does not fit: the upload fails, nothing changes.
+        store.sources_fail.store(true, Relaxed);
+        match reg.begin_upload("nut", &stl("tee"), None) {
+            Err(ServiceError::Internal(m)) => assert!(m.contains("No space left"), "{m}"),
+            other => panic!("{:?}", other.map(|(v, _)| v)),
+        }
+        assert!(matches!(reg.begin_upload("new", &stl("box"), None), Err(ServiceError::Internal(_))));
+        assert!(matches!(reg.get("new"), Err(ServiceError::NotFound(_))));
+        assert_eq!(reg.get("nut").unwrap().pending_version, None);
+        // The source fits but the features do not: that version fails, version 1 still serves.
+        store.sources_fail.store(false, Relaxed);
+        store.features_fail.store(true, Relaxed);
+        let (_, t) = reg.begin_upload("nut", &stl("tee"), None).unwrap();
+        reg.complete(t);
+        let v = reg.get("nut").unwrap();
+        assert_eq!((v.status.as_str(), v.version, v.pending_version), ("ready", 1, Some(2)));
+        assert!(v.error.unwrap().contains("No space left"));
+        assert_eq!(reg.get_ready("nut").unwrap().meta.version, 1);
+        // Space again: the next upload goes through.
+        store.features_fail.store(false, Relaxed);
+        let (_, t) = reg.begin_upload("nut", &stl("tee"), None).unwrap();
+        reg.complete(t);
+        assert_eq!(reg.get_ready("nut").unwrap().meta.version, 3);
     }
 
     #[test]

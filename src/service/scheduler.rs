@@ -40,9 +40,15 @@ pub struct SchedulerConfig {
 
 /// Scene-level work items.
 pub enum SceneWork {
-    Prepare { input: SceneInput, model: Arc<PreparedModel>, remove_planes: bool },
+    Prepare {
+        input: SceneInput,
+        model: Arc<PreparedModel>,
+        remove_planes: bool,
+    },
     Focus(FocusJob),
     Reduce(ReduceJob),
+    /// Panics on the worker: the test-only fault of [`super::faults::PANIC_PREFIX`].
+    InjectedPanic,
 }
 
 /// Their results.
@@ -257,6 +263,7 @@ fn scene_work(pipeline: &Pipeline, w: SceneWork, cfg: &SchedulerConfig) -> Resul
         }
         SceneWork::Focus(job) => SceneOut::Focused(pipeline.focus_job(&job)),
         SceneWork::Reduce(job) => SceneOut::Reduced(Arc::new(Pipeline::reduce_job(&job))),
+        SceneWork::InjectedPanic => panic!("injected worker fault (FOCUSREG_TEST_FAULTS)"),
     })
 }
 

@@ -24,6 +24,7 @@ use super::proto::registration_service_server::RegistrationServiceServer;
 use super::registry::Registry;
 use super::scheduler::Scheduler;
 use super::store::FsStore;
+use super::tls::TlsListener;
 use crate::model::PrepareParams;
 use crate::pipeline::{Pipeline, RegisterOptions};
 
@@ -54,6 +55,25 @@ pub async fn serve(
     let http_listener = TcpListener::bind(cfg.http_addr).await?;
     let grpc_listener = TcpListener::bind(cfg.grpc_addr).await?;
     let bound = Bound { http: http_listener.local_addr()?, grpc: grpc_listener.local_addr()? };
+
+    let keys = Arc::new(cfg.api_keys().map_err(|e| anyhow::anyhow!("API keys: {e}"))?);
+    if keys.enabled() {
+        tracing::info!(
+            keys = keys.len(),
+            "access control on: API keys required on /v1 and the RegistrationService"
+        );
+    } else {
+        tracing::warn!(
+            "access control OFF: no API keys configured (--api-keys-file / FOCUSREG_API_KEYS); anyone who reaches the ports may upload and delete models"
+        );
+    }
+    let tls = cfg.tls();
+    let http_tls = tls.as_ref().map(|t| t.http()).transpose().map_err(|e| anyhow::anyhow!("TLS: {e:#}"))?;
+    let grpc_tls = tls.as_ref().map(|t| t.grpc()).transpose().map_err(|e| anyhow::anyhow!("TLS: {e:#}"))?;
+    match &tls {
+        Some(t) => tracing::info!(mutual = t.client_ca.is_some(), "TLS on for gRPC and HTTP"),
+        None => tracing::warn!("TLS off: traffic and API keys travel in plain text"),
+    }
 
     let (reporter, health_service) = tonic_health::server::health_reporter();
     reporter.set_service_status("", ServingStatus::NotServing).await;
@@ -126,18 +146,25 @@ pub async fn serve(
     })
     .max_decoding_message_size(cfg.max_request_bytes)
     .max_encoding_message_size(cfg.max_request_bytes);
-    let grpc = tonic::transport::Server::builder()
+    let mut grpc_builder = tonic::transport::Server::builder();
+    if let Some(t) = grpc_tls {
+        grpc_builder = grpc_builder.tls_config(t)?;
+    }
+    let grpc = grpc_builder
         .add_service(health_service)
         .add_service(reflection)
-        .add_service(CallBoundary::new(api))
+        .add_service(CallBoundary::new(api, Arc::clone(&keys)))
         .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), stopped(stop_rx.clone()));
-    let http = axum::serve(
-        http_listener,
-        router(HttpState { dispatcher: Arc::clone(&dispatcher), max_request_bytes: cfg.max_request_bytes }),
-    )
-    .with_graceful_shutdown(stopped(stop_rx.clone()));
+    let app = router(HttpState {
+        dispatcher: Arc::clone(&dispatcher),
+        max_request_bytes: cfg.max_request_bytes,
+        keys: Arc::clone(&keys),
+    });
     let grpc_task = tokio::spawn(grpc);
-    let http_task = tokio::spawn(async move { http.await });
+    let http_task = match http_tls {
+        None => spawn_http(http_listener, app, stopped(stop_rx.clone())),
+        Some(t) => spawn_http(TlsListener::new(http_listener, t)?, app, stopped(stop_rx.clone())),
+    };
     on_bound(bound);
     tracing::info!(http = %bound.http, grpc = %bound.grpc, workers = cfg.workers(), "listening");
 
@@ -174,6 +201,18 @@ pub async fn serve(
     }
     tracing::info!("stopped");
     Ok(())
+}
+
+/// Serves the router on a plain or TLS listener until `shutdown`.
+fn spawn_http<L>(
+    listener: L,
+    app: axum::Router,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> tokio::task::JoinHandle<std::io::Result<()>>
+where
+    L: axum::serve::Listener<Addr = SocketAddr>,
+{
+    tokio::spawn(async move { axum::serve(listener, app).with_graceful_shutdown(shutdown).await })
 }
 
 /// Resolves on the given channel, or on SIGTERM / Ctrl-C. The signal handlers are installed

@@ -94,7 +94,16 @@ static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// Writes `bytes` to `path` atomically (temp file, fsync, rename, fsync of the directory).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
-    use std::io::Write;
+    write_atomic_with(path, bytes, |f, b| std::io::Write::write_all(f, b))
+}
+
+/// [`write_atomic`] with the write itself given, so tests can make it fail (a full disk)
+/// after part of the data went out.
+fn write_atomic_with(
+    path: &Path,
+    bytes: &[u8],
+    write: impl FnOnce(&mut std::fs::File, &[u8]) -> std::io::Result<()>,
+) -> Result<(), StoreError> {
     let dir = path.parent().expect("store paths have a parent");
     let name = path.file_name().expect("store paths have a file name").to_string_lossy();
     let tmp = dir.join(format!(
@@ -104,7 +113,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
     ));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp).map_err(io(&tmp))?;
-        f.write_all(bytes).map_err(io(&tmp))?;
+        write(&mut f, bytes).map_err(io(&tmp))?;
         f.sync_all().map_err(io(&tmp))?;
         std::fs::rename(&tmp, path).map_err(io(path))?;
         std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))
@@ -124,6 +133,7 @@ impl FsStore {
         if trash.exists() {
             std::fs::remove_dir_all(&trash).map_err(io(&trash))?;
         }
+        sweep_temp_files(&models, 2);
         Ok(Self { root: root.to_path_buf() })
     }
 
@@ -183,9 +193,17 @@ impl ModelStore for FsStore {
 
     fn put_version(&self, meta: &VersionMeta, source: &[u8]) -> Result<(), StoreError> {
         let dir = self.version_dir(&meta.id, meta.version);
-        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-        write_atomic(&dir.join("source"), source)?;
-        self.update_meta(meta)
+        let result = std::fs::create_dir_all(&dir)
+            .map_err(io(&dir))
+            .and_then(|_| write_atomic(&dir.join("source"), source))
+            .and_then(|_| self.update_meta(meta));
+        if result.is_err() {
+            // A failed upload (a full disk) leaves nothing behind: no version directory, and no
+            // model directory when this was its first version.
+            let _ = std::fs::remove_dir_all(&dir);
+            let _ = std::fs::remove_dir(self.model_dir(&meta.id));
+        }
+        result
     }
 
     fn update_meta(&self, meta: &VersionMeta) -> Result<(), StoreError> {
@@ -255,6 +273,30 @@ impl FsStore {
         ));
         std::fs::rename(dir, &target).map_err(io(dir))?;
         std::fs::remove_dir_all(&target).map_err(io(&target))
+    }
+}
+
+/// Removes the temporary files of writes a crash interrupted (`.<name>.tmp-*`), in `dir` and
+/// `depth` levels below it (models/<id>/ and models/<id>/<version>/).
+fn sweep_temp_files(dir: &Path, depth: usize) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        let path = e.path();
+        let name = e.file_name().to_string_lossy().into_owned();
+        if path.is_dir() {
+            if depth > 0 {
+                sweep_temp_files(&path, depth - 1);
+            }
+        } else if name.starts_with('.') && name.contains(".tmp-") {
+            match std::fs::remove_file(&path) {
+                Ok(()) => {
+                    tracing::info!(path = %path.display(), "removed the leftover of an interrupted write")
+                }
+                Err(err) => {
+                    tracing::warn!(path = %path.display(), "cannot remove a leftover temporary file: {err}")
+                }
+            }
+        }
     }
 }
 
@@ -337,6 +379,44 @@ mod tests {
         let listed = store.list().unwrap();
         assert!(listed[0].versions.is_empty());
         assert_eq!(listed[0].broken.len(), 1);
+    }
+
+    fn enospc() -> std::io::Error {
+        std::io::Error::from_raw_os_error(28)
+    }
+
+    #[test]
+    fn a_full_disk_fails_the_write_and_keeps_the_old_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("features");
+        write_atomic(&path, b"old version").unwrap();
+        // The disk fills up half-way through the new file.
+        let r = write_atomic_with(&path, b"the new, longer version", |f, b| {
+            std::io::Write::write_all(f, &b[..8])?;
+            Err(enospc())
+        });
+        match r {
+            Err(StoreError::Io { source, .. }) => assert_eq!(source.raw_os_error(), Some(28)),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(std::fs::read(&path).unwrap(), b"old version");
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, ["features"], "the temporary file was removed");
+    }
+
+    #[test]
+    fn leftovers_of_interrupted_writes_are_swept_at_open() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = FsStore::open(dir.path()).unwrap();
+        let m = meta("p", 1, b"abc");
+        store.put_version(&m, b"abc").unwrap();
+        let v = dir.path().join("models/p/1");
+        std::fs::write(v.join(".features.tmp-99-1"), b"half").unwrap();
+        std::fs::write(dir.path().join("models/p/.current.tmp-99-2"), b"1").unwrap();
+        FsStore::open(dir.path()).unwrap();
+        assert!(!v.join(".features.tmp-99-1").exists());
+        assert!(!dir.path().join("models/p/.current.tmp-99-2").exists());
+        assert_eq!(store.load_source(&m).unwrap(), b"abc");
     }
 
     #[test]

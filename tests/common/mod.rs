@@ -50,6 +50,12 @@ impl Server {
     /// and returns once it printed its `focusreg listening ...` line (it may still be warming
     /// up: see [`Server::wait_ready`]).
     pub fn start(data_dir: &Path, extra: &[&str]) -> Server {
+        Server::start_with_env(data_dir, extra, &[])
+    }
+
+    /// [`Server::start`] with environment variables set for the server (after the test
+    /// environment's own `FOCUSREG_*` variables were removed).
+    pub fn start_with_env(data_dir: &Path, extra: &[&str], env: &[(&str, &str)]) -> Server {
         let mut cmd = Command::new(BIN);
         cmd.args(["serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--data-dir"])
             .arg(data_dir)
@@ -64,6 +70,7 @@ impl Server {
                 cmd.env_remove(k);
             }
         }
+        cmd.envs(env.iter().copied());
         let mut child = cmd.spawn().expect("spawn focusreg serve");
         let logs = Arc::new(Mutex::new(String::new()));
         let stderr = child.stderr.take().expect("piped stderr");
@@ -353,6 +360,14 @@ fn dechunk(mut b: &[u8]) -> Option<Vec<u8>> {
 // ---------------------------------------------------------------------------------------------
 // Models
 // ---------------------------------------------------------------------------------------------
+
+/// A built-in part as binary STL bytes (an upload).
+pub fn builtin_stl(name: &str) -> Vec<u8> {
+    let mut out = Vec::new();
+    let mesh = focusreg::synth::shapes::builtin(name).expect("built-in part");
+    focusreg::cloud::write::stl(&mut out, &mesh, focusreg::cloud::StlEncoding::Binary).unwrap();
+    out
+}
 
 /// `PUT /v1/models/{id}`; asserts 202 and returns the model view.
 pub fn http_upload(addr: SocketAddr, id: &str, bytes: &[u8]) -> serde_json::Value {

@@ -1,0 +1,50 @@
+//! Test-only fault injection, for the fault tests of `tests/` against the real binary.
+//!
+//! Off unless the process was started with `FOCUSREG_TEST_FAULTS=1`; never set it in
+//! production. When on:
+//!
+//! * a registration for a model id starting with [`PANIC_PREFIX`] runs a job on a worker that
+//!   panics (the request must get INTERNAL / 500, the worker must go on serving others);
+//! * every model preparation first sleeps `FOCUSREG_TEST_PREPARE_DELAY_MS` milliseconds, so a
+//!   test can kill the process while features are being computed.
+
+use std::sync::OnceLock;
+use std::time::Duration;
+
+/// Model ids that make a registration panic on its worker (test faults only).
+pub const PANIC_PREFIX: &str = "fault-panic-";
+
+struct Faults {
+    enabled: bool,
+    prepare_delay: Duration,
+}
+
+fn faults() -> &'static Faults {
+    static F: OnceLock<Faults> = OnceLock::new();
+    F.get_or_init(|| {
+        let enabled = std::env::var("FOCUSREG_TEST_FAULTS").is_ok_and(|v| v == "1");
+        let prepare_delay = std::env::var("FOCUSREG_TEST_PREPARE_DELAY_MS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .map_or(Duration::ZERO, Duration::from_millis);
+        if enabled {
+            tracing::warn!("FOCUSREG_TEST_FAULTS=1: test-only fault injection is ON");
+        }
+        Faults { enabled, prepare_delay }
+    })
+}
+
+/// Whether fault injection is on (logs a warning the first time it is asked and is on).
+pub fn enabled() -> bool {
+    faults().enabled
+}
+
+/// Whether a registration for `model_id` must panic on its worker.
+pub fn panic_requested(model_id: &str) -> bool {
+    enabled() && model_id.starts_with(PANIC_PREFIX)
+}
+
+/// The injected delay before a model preparation.
+pub fn prepare_delay() -> Duration {
+    if enabled() { faults().prepare_delay } else { Duration::ZERO }
+}
