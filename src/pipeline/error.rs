@@ -11,4 +11,11 @@ pub enum PipelineError {
     NothingInFront,
     #[error("the scene has only {got} points at the model's voxel size, at least {min} are needed")]
     TooFewPoints { got: usize, min: usize },
+    /// The scene is far larger than any camera sees in metres, compared with the model: almost
+    /// always a file in millimetres.
+    #[error(
+        "the scene spans {extent:.1} m, {ratio:.0} times the model's diameter of {diameter:.3} m: \
+         units are metres; is the scene in millimetres (divide by 1000)?"
+    )]
+    ImplausibleScale { extent: f64, diameter: f64, ratio: f64 },
 }

@@ -79,6 +79,29 @@ impl SceneData {
 /// Smallest scene worth registering against (after resampling).
 const MIN_POINTS: usize = 16;
 
+/// A scene wider than this (bounding-box diagonal, metres) is beyond what depth cameras see...
+pub const MAX_PLAUSIBLE_EXTENT_M: f64 = 25.0;
+/// ...and when it is also this many model diameters wide, it is taken for a unit mistake.
+pub const MAX_EXTENT_IN_DIAMETERS: f64 = 100.0;
+
+/// Refuses scenes whose size is implausible in metres for this model (a millimetre file gives
+/// a scene 1000 times too large, which would otherwise run for long and find nothing).
+fn check_scale(scan: &PointCloud, diameter: f64) -> Result<(), PipelineError> {
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in &scan.points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k] as f64);
+            hi[k] = hi[k].max(p[k] as f64);
+        }
+    }
+    let extent = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt();
+    let ratio = extent / diameter.max(f64::MIN_POSITIVE);
+    if extent > MAX_PLAUSIBLE_EXTENT_M && ratio > MAX_EXTENT_IN_DIAMETERS {
+        return Err(PipelineError::ImplausibleScale { extent, diameter, ratio });
+    }
+    Ok(())
+}
+
 /// Prepares a scan (camera frame, camera at the origin looking along +z) for one model.
 pub fn prepare_scene(
     scan: &PointCloud,
@@ -95,6 +118,7 @@ pub fn prepare_scene(
     if !scan.points.iter().any(|p| p.z > 0.0) {
         return Err(PipelineError::NothingInFront);
     }
+    check_scale(scan, model.diameter)?;
     let voxel = model.voxel as f32;
     let grid = voxel_grid_indexed(&scan.points, voxel as f64);
     if grid.points.len() < MIN_POINTS {
