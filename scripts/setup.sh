@@ -2,7 +2,9 @@
 # Installs what focusreg needs beyond the Rust toolchain, idempotently:
 #   * the ONNX Runtime shared library (from the PyPI wheel onnxruntime==$ORT_VERSION; only the .so
 #     is extracted into .ort/lib, no Python is needed at run time);
-#   * protoc is not needed: the build uses the vendored binary of the protoc-bin-vendored crate.
+#   * protoc is not needed: the build uses the vendored binary of the protoc-bin-vendored crate;
+#   * a C++ compiler for fuzz/run.sh (libfuzzer-sys builds libFuzzer from source), from apt when
+#     missing and running as root.
 # Re-running it is cheap: every step checks first.
 set -euo pipefail
 ORT_VERSION="${ORT_VERSION:-1.31.1}"
@@ -33,4 +35,13 @@ with zipfile.ZipFile(whl) as z:
 PY
   ln -sf "libonnxruntime.so.$ORT_VERSION" "$DEST/libonnxruntime.so"
   echo "setup: installed $LIB"
+fi
+
+if command -v c++ >/dev/null; then
+  echo "setup: c++ compiler present"
+elif [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+  echo "setup: installing g++ (libFuzzer for fuzz/run.sh)"
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq g++ >/dev/null
+else
+  echo "setup: no C++ compiler; fuzz/run.sh needs one (apt-get install g++)" >&2
 fi

@@ -196,7 +196,12 @@ pub fn read_bytes(bytes: &[u8], hint: Option<Format>, opts: &ReadOptions) -> Res
     if bytes.is_empty() {
         return Err(CloudError::Empty { format: hint });
     }
-    let format = detect_format(bytes, hint)?;
+    read_format(bytes, detect_format(bytes, hint)?, opts)
+}
+
+/// Reads bytes as one given format, without detection (what the per-format fuzz targets
+/// drive); an empty result is an error like in [`read_bytes`].
+pub fn read_format(bytes: &[u8], format: Format, opts: &ReadOptions) -> Result<Shape, CloudError> {
     let shape = match format {
         Format::Ply => ply::read(bytes, opts)?,
         Format::Stl => Shape::Mesh(stl::read(bytes, opts)?),
