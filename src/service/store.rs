@@ -94,7 +94,7 @@ static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// Writes `bytes` to `path` atomically (temp file, fsync, rename, fsync of the directory).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
-    write_atomic_with(path, bytes, |f, b| std::io::Write::write_all(f, b))
+    write_atomic_with(path, bytes, <std::fs::File as std::io::Write>::write_all)
 }
 
 /// [`write_atomic`] with the write itself given, so tests can make it fail (a full disk)
