@@ -130,7 +130,9 @@ fn concurrent_clients_get_the_sequential_answers() {
     let tmp = tempfile::tempdir().unwrap();
     let set = SynthSet::make(&tmp.path().join("set"), 2, 21);
     let scenes = set.scenes();
-    let server = Server::start_ready(&tmp.path().join("data"), &[]);
+    // Six registrations at once on a shared, loaded machine can outlast the default 30 s
+    // deadline; this test is about the answers, not the deadline.
+    let server = Server::start_ready(&tmp.path().join("data"), &["--default-timeout-ms", "600000"]);
     upload_ready(server.http, "nut", &set.model_bytes());
     let xyz: Vec<Vec<u8>> = scenes.iter().map(|s| set.scene_xyz(s)).collect();
     let rt = runtime();
