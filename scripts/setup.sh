@@ -5,6 +5,8 @@
 #   * protoc is not needed: the build uses the vendored binary of the protoc-bin-vendored crate;
 #   * for the viewer's browser test (tests/viewer_browser.rs): Debian chromium + chromium-driver
 #     (apt, as root or through sudo) and playwright-core (npm ci from tests/browser/package-lock.json).
+#   * a C++ compiler for fuzz/run.sh (libfuzzer-sys builds libFuzzer from source), from apt when
+#     missing and running as root.
 # Re-running it is cheap: every step checks first.
 set -euo pipefail
 ORT_VERSION="${ORT_VERSION:-1.31.1}"
@@ -90,4 +92,13 @@ else
     psql_pg "CREATE DATABASE focusreg_test OWNER focusreg"
   fi
   echo "setup: PostgreSQL $PG_VER on 127.0.0.1:5432, database focusreg_test (user focusreg)"
+fi
+
+if command -v c++ >/dev/null; then
+  echo "setup: c++ compiler present"
+elif [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+  echo "setup: installing g++ (libFuzzer for fuzz/run.sh)"
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq g++ >/dev/null
+else
+  echo "setup: no C++ compiler; fuzz/run.sh needs one (apt-get install g++)" >&2
 fi

@@ -10,9 +10,11 @@
 //! pg_store.rs         the store shared by many replicas (PostgreSQL, LISTEN/NOTIFY)
 //! ```
 
+pub mod auth;
 pub mod config;
 pub mod dispatcher;
 pub mod error;
+pub mod faults;
 pub mod grpc;
 pub mod http;
 pub mod metrics;
@@ -23,4 +25,5 @@ pub mod scene_input;
 pub mod scheduler;
 pub mod server;
 pub mod store;
+pub mod tls;
 pub mod viewer;
