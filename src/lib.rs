@@ -21,6 +21,7 @@ pub mod eval;
 pub mod features;
 pub mod focus;
 pub mod geometry;
+pub mod learned;
 pub mod matching;
 pub mod model;
 pub mod pipeline;

@@ -16,6 +16,7 @@ use focusreg::eval::centers::{CenterScore, score_centers, summarise};
 use focusreg::eval::{EvalOptions, PredictionFile, evaluate_set};
 use focusreg::geometry::transform::pose_from_row_major;
 use focusreg::model::{PrepareParams, PreparedModel};
+use focusreg::pipeline::RegisterOptions;
 use nalgebra::Point3;
 
 #[derive(ClapArgs, Debug)]
@@ -56,8 +57,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let set = BenchSet::open(&args.set)?;
     std::fs::create_dir_all(&args.pred_out)
         .with_context(|| format!("creating {}", args.pred_out.display()))?;
-    let pipeline = args.opts.method.pipeline();
-    let options = args.opts.options();
+    let (pipeline, focus, net) = args.opts.pipeline()?;
+    let options = RegisterOptions { focus, ..args.opts.options() };
     let read = ReadOptions::default();
     let mut models: BTreeMap<String, PreparedModel> = BTreeMap::new();
     let mut per_object_count: BTreeMap<String, usize> = BTreeMap::new();
@@ -77,8 +78,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let t = Instant::now();
             let path = set.model_path(info);
             let mesh = read_mesh(&path, &read).with_context(|| format!("reading {}", path.display()))?;
-            let m = PreparedModel::prepare(&mesh, &PrepareParams::default())
+            let mut m = PreparedModel::prepare(&mesh, &PrepareParams::default())
                 .with_context(|| format!("preparing {object}"))?;
+            if let Some(net) = &net {
+                focusreg::learned::focuser::attach_model_features(&mut m, net)
+                    .with_context(|| format!("model branch of {object}"))?;
+            }
             eprintln!("prepared {object} in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
             models.insert(object.to_string(), m);
         }

@@ -1,23 +1,27 @@
 //! Options shared by the commands that register scenes.
 
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
 use clap::{Args, ValueEnum};
 use focusreg::focus::proposal::ProposalParams;
-use focusreg::pipeline::{Pipeline, RegisterOptions};
+use focusreg::learned::FocusNetwork;
+use focusreg::pipeline::{FocusMethod, Pipeline, RegisterOptions};
 
 /// Which focusing and matching stages to run.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Method {
     /// Point-pair focusing and point-pair matching, no training needed.
     Geometric,
+    /// Learned 3DFMNet focusing (shipped weights) and point-pair matching.
+    Learned,
+    /// The best measured combination whose parts are available here (see BENCHMARKS.md).
+    Auto,
 }
 
-impl Method {
-    pub fn pipeline(self) -> Pipeline {
-        match self {
-            Method::Geometric => Pipeline::geometric(),
-        }
-    }
-}
+/// What `auto` runs when the network is available: the combination with the best dev-set MF.
+pub const AUTO_FOCUS: FocusMethod = focusreg::pipeline::AUTO_FOCUS;
 
 /// Registration options of the CLI.
 #[derive(Args, Debug, Clone)]
@@ -39,9 +43,34 @@ pub struct RegisterArgs {
     /// Proposal ball radius in model radii.
     #[arg(long, default_value_t = ProposalParams::default().radius_factor)]
     pub proposal_radius: f64,
+    /// Folder of the shipped networks (`focus/` inside it).
+    #[arg(long, env = "FOCUSREG_MODELS_DIR", default_value = "models")]
+    pub models_dir: PathBuf,
 }
 
 impl RegisterArgs {
+    /// The pipeline for `--method` and the focusing stage requests should use. `learned` fails
+    /// clearly without the network; `auto` falls back to geometric focusing (with a warning).
+    pub fn pipeline(&self) -> anyhow::Result<(Pipeline, FocusMethod, Option<Arc<FocusNetwork>>)> {
+        let wants_net = self.method == Method::Learned
+            || (self.method == Method::Auto && AUTO_FOCUS == FocusMethod::Learned);
+        if !wants_net {
+            return Ok((Pipeline::geometric(), FocusMethod::Geometric, None));
+        }
+        let dir = self.models_dir.join("focus");
+        match FocusNetwork::load(&dir, rayon::current_num_threads(), 1) {
+            Ok(net) => {
+                let net = Arc::new(net);
+                Ok((Pipeline::with_learned(Arc::clone(&net)), FocusMethod::Learned, Some(net)))
+            }
+            Err(e) if self.method == Method::Auto => {
+                eprintln!("warning: learned focusing unavailable ({e}); using geometric focusing");
+                Ok((Pipeline::geometric(), FocusMethod::Geometric, None))
+            }
+            Err(e) => Err(e).with_context(|| format!("loading the focusing network from {}", dir.display())),
+        }
+    }
+
     pub fn options(&self) -> RegisterOptions {
         RegisterOptions {
             max_instances: self.max_instances,
@@ -49,6 +78,7 @@ impl RegisterArgs {
             remove_planes: !self.keep_planes,
             proposals: ProposalParams { radius_factor: self.proposal_radius, ..ProposalParams::default() },
             rounds: self.rounds,
+            ..RegisterOptions::default()
         }
     }
 }

@@ -10,6 +10,7 @@ mod load;
 mod register;
 mod serve;
 mod synth;
+mod train_data;
 
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
@@ -39,12 +40,14 @@ enum Command {
     Eval(eval::Args),
     /// Simulate bin-picking scenes of one object in the bench layout (scene.ply + gt.json).
     Synth(synth::Args),
+    /// Turn labelled synth sets into focusing-network training samples (train/ reads them).
+    TrainData(train_data::Args),
 }
 
 /// Logs go to standard error, as text or (for `serve --log-json`) JSON lines; `RUST_LOG`
 /// selects levels (default info).
 fn init_logging(json: bool) {
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,ort=warn"));
     let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
     if json {
         builder.json().init();
@@ -65,6 +68,7 @@ pub fn main() -> std::process::ExitCode {
         Command::BenchKernels(a) => bench_kernels::run(a),
         Command::Eval(args) => eval::run(args),
         Command::Synth(args) => synth::run(args),
+        Command::TrainData(args) => train_data::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

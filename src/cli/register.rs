@@ -29,8 +29,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let model = PreparedModel::prepare(&mesh, &PrepareParams::default()).context("preparing the model")?;
     let scan =
         read_cloud(&args.scene, &read).with_context(|| format!("reading scene {}", args.scene.display()))?;
-    let pipeline = args.opts.method.pipeline();
-    let result = pipeline.register(&scan, &model, &args.opts.options())?;
+    let (pipeline, focus, net) = args.opts.pipeline()?;
+    let mut model = model;
+    if let Some(net) = &net {
+        focusreg::learned::focuser::attach_model_features(&mut model, net)?;
+    }
+    let options = focusreg::pipeline::RegisterOptions { focus, ..args.opts.options() };
+    let result = pipeline.register(&scan, &model, &options)?;
     let json = serde_json::to_string_pretty(&result.to_prediction_file())?;
     match args.out {
         Some(p) => std::fs::write(&p, json + "\n").with_context(|| format!("writing {}", p.display()))?,

@@ -14,7 +14,7 @@ use crate::geometry::voxel::voxel_downsample;
 
 /// Bumped whenever the content or meaning of [`PreparedModel`] changes, so that a model stored
 /// by an older build is recomputed instead of misread.
-pub const FEATURE_VERSION: u32 = 1;
+pub const FEATURE_VERSION: u32 = 2;
 
 /// How a model is prepared; the defaults follow the model's own size.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -83,6 +83,10 @@ pub struct PreparedModel {
     /// Samples at the PPF step (the points of the pair table).
     pub ppf_points: PointCloud,
     pub ppf: PpfTable,
+    /// The learned focusing network's model-branch output, when a network was loaded at
+    /// preparation time (tagged with that network; recomputed if another one serves later).
+    #[serde(default)]
+    pub learned: Option<crate::learned::ModelFeatures>,
 }
 
 impl PreparedModel {
@@ -171,6 +175,7 @@ impl PreparedModel {
             samples,
             ppf_points,
             ppf,
+            learned: None,
         }
     }
 

@@ -40,6 +40,22 @@ pub struct RegisterOptions {
     pub proposals: ProposalParams,
     /// Focus-and-match rounds; each later round works on the points not yet explained.
     pub rounds: usize,
+    /// Which focusing stage finds the centers.
+    pub focus: FocusMethod,
+}
+
+/// What `auto` focusing means where the network is loaded: the stage with the better
+/// measured dev-set MF (BENCHMARKS.md, "Learned focusing").
+pub const AUTO_FOCUS: FocusMethod = FocusMethod::Learned;
+
+/// The focusing stage of a request. Matching is point-pair matching either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FocusMethod {
+    /// Point-pair center voting: needs no network, works on any model at once.
+    #[default]
+    Geometric,
+    /// The 3DFMNet focusing network (falls back to point-pair voting if it cannot run).
+    Learned,
 }
 
 impl Default for RegisterOptions {
@@ -50,6 +66,7 @@ impl Default for RegisterOptions {
             remove_planes: true,
             proposals: ProposalParams::default(),
             rounds: 2,
+            focus: FocusMethod::Geometric,
         }
     }
 }
@@ -92,6 +109,8 @@ pub struct Registration {
 /// items (this thread and rayon, or the service's batching queues) is a [`StageRunner`].
 pub struct Pipeline {
     pub focuser: Box<dyn Focuser>,
+    /// The learned focuser, when its network loaded; requests for it otherwise get `focuser`.
+    pub learned_focuser: Option<Box<dyn Focuser>>,
     pub matcher: Box<dyn Matcher>,
 }
 
@@ -104,6 +123,7 @@ pub struct FocusJob {
     pub exclude: Vec<Point3<f64>>,
     pub exclude_radius: f64,
     pub proposals: ProposalParams,
+    pub method: FocusMethod,
 }
 
 /// What focusing produced: the centers and the proposal cropped around each.
@@ -159,7 +179,24 @@ impl Pipeline {
     pub fn geometric() -> Self {
         Self {
             focuser: Box::new(crate::focus::geometric::PpfFocuser::default()),
+            learned_focuser: None,
             matcher: Box::new(crate::matching::geometric::PpfMatcher::default()),
+        }
+    }
+
+    /// The geometric pipeline plus learned focusing with `net`.
+    pub fn with_learned(net: Arc<crate::learned::FocusNetwork>) -> Self {
+        Self {
+            learned_focuser: Some(Box::new(crate::learned::LearnedFocuser::new(net))),
+            ..Self::geometric()
+        }
+    }
+
+    /// The focuser a method runs on.
+    pub fn focuser_for(&self, method: FocusMethod) -> &dyn Focuser {
+        match (method, &self.learned_focuser) {
+            (FocusMethod::Learned, Some(f)) => f.as_ref(),
+            _ => self.focuser.as_ref(),
         }
     }
 
@@ -185,7 +222,7 @@ impl Pipeline {
     /// proposal around each.
     pub fn focus_job(&self, job: &FocusJob) -> FocusOutput {
         let centers: Vec<Center> = self
-            .focuser
+            .focuser_for(job.method)
             .focus(&job.scene, &job.model)
             .into_iter()
             .filter(|c| job.exclude.iter().all(|e| (e - c.position).norm() >= job.exclude_radius))
@@ -285,6 +322,7 @@ pub async fn register_staged<R: StageRunner>(
                 exclude: kept.iter().map(|k| k.center).collect(),
                 exclude_radius: dup_distance,
                 proposals: opts.proposals,
+                method: opts.focus,
             })
             .await?;
         all_centers.extend(centers);

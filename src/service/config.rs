@@ -25,6 +25,10 @@ pub struct ServeConfig {
     /// Worker threads running the pipeline stages (default: the number of cores).
     #[arg(long, env = "FOCUSREG_WORKERS")]
     pub workers: Option<usize>,
+    /// Folder of the shipped networks (`focus/` inside it). Without them the server runs the
+    /// geometric pipeline only.
+    #[arg(long, env = "FOCUSREG_MODELS_DIR", default_value = "models")]
+    pub models_dir: std::path::PathBuf,
     /// Requests in flight at once; beyond it requests are refused with 429 / RESOURCE_EXHAUSTED.
     #[arg(long, env = "FOCUSREG_MAX_CONCURRENT_REQUESTS", default_value_t = 32)]
     pub max_concurrent_requests: usize,

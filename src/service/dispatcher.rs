@@ -18,8 +18,8 @@ use crate::cloud::Format;
 use crate::model::PreparedModel;
 use crate::pipeline::scene::SceneData;
 use crate::pipeline::{
-    FocusJob, FocusOutput, MatchJob, MatchOutcome, ReduceJob, RegisterOptions, Registration, StageRunner,
-    register_staged,
+    FocusJob, FocusMethod, FocusOutput, MatchJob, MatchOutcome, ReduceJob, RegisterOptions, Registration,
+    StageRunner, register_staged,
 };
 
 /// What the health endpoints report.
@@ -39,6 +39,8 @@ pub struct RegisterCall {
     pub scene: SceneInput,
     pub max_instances: Option<usize>,
     pub min_confidence: Option<f64>,
+    /// Focusing stage; `None` is `auto`: the best measured one this server has.
+    pub method: Option<FocusMethod>,
     /// Absolute deadline; `None` uses the configured default.
     pub deadline: Option<Instant>,
 }
@@ -57,6 +59,8 @@ pub struct DispatchConfig {
     pub max_concurrent_requests: usize,
     pub default_timeout: Duration,
     pub defaults: RegisterOptions,
+    /// Whether the learned focusing network is loaded.
+    pub learned: bool,
 }
 
 pub struct Dispatcher {
@@ -69,6 +73,20 @@ pub struct Dispatcher {
 }
 
 impl Dispatcher {
+    /// The focusing stage a request runs: `learned` needs the network, `auto` takes the best
+    /// measured stage available.
+    fn focus_method(&self, requested: Option<FocusMethod>) -> Result<FocusMethod, ServiceError> {
+        match requested {
+            Some(FocusMethod::Learned) if !self.config.learned => Err(ServiceError::Unavailable(
+                "learned focusing is not loaded on this server (see its start-up log); use method geometric or auto"
+                    .into(),
+            )),
+            Some(m) => Ok(m),
+            None if self.config.learned => Ok(crate::pipeline::AUTO_FOCUS),
+            None => Ok(FocusMethod::Geometric),
+        }
+    }
+
     pub fn new(registry: Arc<Registry>, scheduler: Arc<Scheduler>, config: DispatchConfig) -> Self {
         let (health, _) = watch::channel(Health::Starting);
         Self {
@@ -125,6 +143,7 @@ impl Dispatcher {
                 .filter(|&n| n > 0)
                 .unwrap_or(self.config.defaults.max_instances),
             min_confidence: call.min_confidence.unwrap_or(self.config.defaults.min_confidence),
+            focus: self.focus_method(call.method)?,
             ..self.config.defaults
         };
         if !(0.0..=1.0).contains(&opts.min_confidence) {
@@ -416,6 +435,7 @@ mod tests {
             max_concurrent_requests: 4,
             default_timeout: Duration::from_secs(30),
             defaults: RegisterOptions::default(),
+            learned: false,
         };
         let dispatcher = Dispatcher::new(Arc::new(registry), scheduler, config);
         let mut stl = Vec::new();

@@ -2,6 +2,7 @@
 //! between protobuf messages and internal types. Health and reflection are wired in
 //! [`super::server`].
 
+use crate::pipeline::FocusMethod;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -176,14 +177,18 @@ fn observe<T>(rpc: &'static str, t0: Instant, r: Result<T, ServiceError>) -> Res
     r.map_err(Status::from)
 }
 
-fn options(o: Option<proto::RegisterOptions>) -> Result<(Option<usize>, Option<f64>), ServiceError> {
+type CallOptions = (Option<usize>, Option<f64>, Option<FocusMethod>);
+
+fn options(o: Option<proto::RegisterOptions>) -> Result<CallOptions, ServiceError> {
     let o = o.unwrap_or_default();
-    match proto::Method::try_from(o.method) {
-        Ok(proto::Method::Unspecified | proto::Method::Geometric) => {}
+    let method = match proto::Method::try_from(o.method) {
+        Ok(proto::Method::Unspecified | proto::Method::Auto) => None,
+        Ok(proto::Method::Geometric) => Some(FocusMethod::Geometric),
+        Ok(proto::Method::Learned) => Some(FocusMethod::Learned),
         Err(_) => return Err(ServiceError::InvalidArgument(format!("unknown method {}", o.method))),
-    }
+    };
     let max = (o.max_instances > 0).then_some(o.max_instances as usize);
-    Ok((max, o.min_confidence))
+    Ok((max, o.min_confidence, method))
 }
 
 fn reply(r: RegisterReply) -> proto::RegisterResponse {
@@ -312,8 +317,9 @@ impl RegistrationService for GrpcApi {
                 Some(register_request::Scene::File(b)) => SceneInput::File(b),
                 None => return Err(ServiceError::InvalidArgument("no scene: set xyz_f32 or file".into())),
             };
-            let (max_instances, min_confidence) = options(m.options)?;
-            let call = RegisterCall { model_id: m.model_id, scene, max_instances, min_confidence, deadline };
+            let (max_instances, min_confidence, method) = options(m.options)?;
+            let call =
+                RegisterCall { model_id: m.model_id, scene, max_instances, min_confidence, method, deadline };
             self.dispatcher.register(call).await.map(reply)
         }
         .await;
@@ -352,9 +358,15 @@ impl RegistrationService for GrpcApi {
                     )));
                 }
             };
-            let (max_instances, min_confidence) = options(header.options)?;
-            let call =
-                RegisterCall { model_id: header.model_id, scene, max_instances, min_confidence, deadline };
+            let (max_instances, min_confidence, method) = options(header.options)?;
+            let call = RegisterCall {
+                model_id: header.model_id,
+                scene,
+                max_instances,
+                min_confidence,
+                method,
+                deadline,
+            };
             self.dispatcher.register(call).await.map(reply)
         }
         .await;

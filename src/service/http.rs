@@ -103,6 +103,8 @@ pub struct RegisterQuery {
     pub max_instances: Option<usize>,
     /// Instances below this confidence are dropped (0..1).
     pub min_confidence: Option<f64>,
+    /// `geometric`, `learned` (503 without the network) or `auto` (the default).
+    pub method: Option<String>,
 }
 
 /// One instance in a registration result.
@@ -251,11 +253,22 @@ async fn register(
                     })?,
             ),
         };
+        let method = match q.method.as_deref() {
+            None | Some("auto") => None,
+            Some("geometric") => Some(crate::pipeline::FocusMethod::Geometric),
+            Some("learned") => Some(crate::pipeline::FocusMethod::Learned),
+            Some(other) => {
+                return Err(ServiceError::InvalidArgument(format!(
+                    "method '{other}': use geometric, learned or auto"
+                )));
+            }
+        };
         let call = RegisterCall {
             model_id: id,
             scene,
             max_instances: q.max_instances,
             min_confidence: q.min_confidence,
+            method,
             deadline,
         };
         s.dispatcher.register(call).await.map(RegisterJson::from)

@@ -73,6 +73,9 @@ pub struct Registry {
     records: RwLock<BTreeMap<String, Record>>,
     limits: RegistryLimits,
     params: PrepareParams,
+    /// Set once at start-up when the focusing network loaded: its model branch is part of
+    /// every model's precomputed features.
+    focus_net: std::sync::OnceLock<Arc<crate::learned::FocusNetwork>>,
 }
 
 /// Model ids: 1-64 characters of `A-Z a-z 0-9 . _ -`, not starting with `.` or `-`; ids are
@@ -104,7 +107,13 @@ impl Registry {
         limits: RegistryLimits,
         params: PrepareParams,
     ) -> Result<(Self, Vec<PrepareTask>), ServiceError> {
-        let reg = Self { store, records: RwLock::new(BTreeMap::new()), limits, params };
+        let reg = Self {
+            store,
+            records: RwLock::new(BTreeMap::new()),
+            limits,
+            params,
+            focus_net: Default::default(),
+        };
         let mut tasks = Vec::new();
         for stored in reg.store.list().map_err(store_err)? {
             for (version, why) in &stored.broken {
@@ -239,6 +248,11 @@ impl Registry {
         Ok((view, PrepareTask { meta, source: Arc::new(shape) }))
     }
 
+    /// Makes the focusing network's model branch part of the features computed from now on.
+    pub fn set_focus_network(&self, net: Arc<crate::learned::FocusNetwork>) {
+        let _ = self.focus_net.set(net);
+    }
+
     /// Computes a task's features (CPU heavy: call from a blocking thread), stores them and
     /// swaps the version in; on failure the version is marked failed and the served one stays.
     pub fn complete(&self, task: PrepareTask) {
@@ -247,7 +261,13 @@ impl Registry {
             Shape::Mesh(m) => PreparedModel::prepare(m, &self.params),
             Shape::Cloud(c) => PreparedModel::prepare_cloud(c, &self.params),
         };
-        let result = prepared.map_err(|e| e.to_string()).and_then(|model| {
+        let result = prepared.map_err(|e| e.to_string()).and_then(|mut model| {
+            if let Some(net) = self.focus_net.get() {
+                // Not fatal: learned focusing computes the branch per request when it is missing.
+                if let Err(e) = crate::learned::focuser::attach_model_features(&mut model, net) {
+                    tracing::warn!(id = %meta.id, error = %e, "model branch of the focusing network failed");
+                }
+            }
             self.store.put_features(&meta.id, meta.version, &encode(&model)).map_err(|e| e.to_string())?;
             Ok(model)
         });

@@ -66,6 +66,20 @@ pub async fn serve(
     let registry = Arc::new(registry);
     tracing::info!(models = registry.list().len(), resumed = tasks.len(), data_dir = %cfg.data_dir.display(), "registry loaded");
     publish_model_counts(&registry);
+    let net_dir = cfg.models_dir.join("focus");
+    let pipeline = match crate::learned::FocusNetwork::load(&net_dir, cfg.workers(), 1) {
+        Ok(net) => {
+            let net = Arc::new(net);
+            tracing::info!(network = %net.id, dir = %net_dir.display(), "learned focusing loaded");
+            registry.set_focus_network(Arc::clone(&net));
+            Pipeline::with_learned(net)
+        }
+        Err(e) => {
+            tracing::warn!(error = %e, "learned focusing unavailable; serving the geometric pipeline only");
+            Pipeline::geometric()
+        }
+    };
+    let learned_loaded = pipeline.learned_focuser.is_some();
     for task in tasks {
         let r = Arc::clone(&registry);
         tokio::task::spawn_blocking(move || {
@@ -73,7 +87,7 @@ pub async fn serve(
             publish_model_counts(&r);
         });
     }
-    let scheduler = Arc::new(Scheduler::start(Arc::new(Pipeline::geometric()), cfg.scheduler()));
+    let scheduler = Arc::new(Scheduler::start(Arc::new(pipeline), cfg.scheduler()));
     let dispatcher = Arc::new(Dispatcher::new(
         registry,
         Arc::clone(&scheduler),
@@ -81,6 +95,7 @@ pub async fn serve(
             max_concurrent_requests: cfg.max_concurrent_requests,
             default_timeout: cfg.default_timeout(),
             defaults: RegisterOptions::default(),
+            learned: learned_loaded,
         },
     ));
 

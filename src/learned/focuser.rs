@@ -1,0 +1,133 @@
+//! Learned focusing as a [`Focuser`]: the network scores every superpoint for objectness and
+//! predicts the offset to its instance's center; object superpoints, shifted by their offsets,
+//! pile up at the centers, which DBSCAN separates (the reference's inference, §1.4 of the
+//! digest). Mirrors `train/postprocess.py` exactly, which the parity test checks.
+
+use std::borrow::Cow;
+use std::sync::Arc;
+
+use nalgebra::Point3;
+
+use super::config::FocusNetConfig;
+use super::inputs::{NetInputs, build};
+use super::runtime::{FocusNetwork, LearnedError, ModelFeatures, SceneOutputs};
+use crate::focus::geometric::PpfFocuser;
+use crate::focus::{Center, Focuser};
+use crate::geometry::dbscan::dbscan;
+use crate::model::PreparedModel;
+use crate::pipeline::scene::SceneData;
+
+/// Scales metres to model diameters.
+pub fn to_diameters(points: &[Point3<f32>], diameter: f64) -> Vec<Point3<f32>> {
+    let s = (1.0 / diameter) as f32;
+    points.iter().map(|p| Point3::new(p.x * s, p.y * s, p.z * s)).collect()
+}
+
+/// The model-branch inputs of a prepared model (its voxel-size surface samples).
+pub fn model_inputs(model: &PreparedModel, cfg: &FocusNetConfig) -> Option<NetInputs> {
+    build(&to_diameters(&model.samples.points, model.diameter), cfg, false)
+}
+
+/// Computes and attaches the model-branch features, as the registry does once per upload.
+pub fn attach_model_features(model: &mut PreparedModel, net: &FocusNetwork) -> Result<(), LearnedError> {
+    let inputs = model_inputs(model, &net.config)
+        .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
+    model.learned = Some(net.model_features(&inputs)?);
+    Ok(())
+}
+
+/// Centers (diameters) and scores from the scene-branch outputs: nodes above the objectness
+/// threshold, shifted by their offsets, clustered; score = summed object probability.
+pub fn centers_from(
+    nodes: &[Point3<f32>],
+    out: &SceneOutputs,
+    cfg: &FocusNetConfig,
+) -> Vec<(Point3<f32>, f32)> {
+    let mut shifted = Vec::new();
+    let mut prob = Vec::new();
+    for (i, node) in nodes.iter().enumerate() {
+        let logit = out.objectness[i];
+        if logit > cfg.objectness_logit {
+            shifted.push(Point3::new(
+                node.x + out.offset[3 * i],
+                node.y + out.offset[3 * i + 1],
+                node.z + out.offset[3 * i + 2],
+            ));
+            prob.push(1.0 / (1.0 + (-logit).exp()));
+        }
+    }
+    let (labels, k) = dbscan(&shifted, cfg.dbscan_eps, cfg.dbscan_min_samples);
+    let mut sums = vec![([0.0f64; 3], 0usize, 0.0f32); k];
+    for (i, label) in labels.iter().enumerate() {
+        if let Some(c) = label {
+            let e = &mut sums[*c as usize];
+            for a in 0..3 {
+                e.0[a] += shifted[i][a] as f64;
+            }
+            e.1 += 1;
+            e.2 += prob[i];
+        }
+    }
+    let mut centers: Vec<(Point3<f32>, f32)> = sums
+        .iter()
+        .map(|(s, n, p)| {
+            let n = *n as f64;
+            (Point3::new((s[0] / n) as f32, (s[1] / n) as f32, (s[2] / n) as f32), *p)
+        })
+        .collect();
+    // Stable: equal scores keep cluster order, as numpy's stable argsort.
+    centers.sort_by(|a, b| b.1.total_cmp(&a.1));
+    centers
+}
+
+/// Learned focusing, falling back to point-pair focusing if inference fails (logged), so that
+/// a broken runtime degrades a request instead of failing it.
+pub struct LearnedFocuser {
+    pub net: Arc<FocusNetwork>,
+    pub fallback: PpfFocuser,
+}
+
+impl LearnedFocuser {
+    pub fn new(net: Arc<FocusNetwork>) -> Self {
+        Self { net, fallback: PpfFocuser::default() }
+    }
+
+    /// Centers in metres, or why the network could not produce them.
+    pub fn try_focus(&self, scene: &SceneData, model: &PreparedModel) -> Result<Vec<Center>, LearnedError> {
+        let cfg = &self.net.config;
+        let features: Cow<ModelFeatures> = match &model.learned {
+            Some(f) if f.network == self.net.id => Cow::Borrowed(f),
+            _ => {
+                let inputs = model_inputs(model, cfg)
+                    .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
+                Cow::Owned(self.net.model_features(&inputs)?)
+            }
+        };
+        let Some(inputs) = build(&to_diameters(&scene.fine.points, model.diameter), cfg, true) else {
+            return Ok(Vec::new());
+        };
+        let out = self.net.scene_outputs(&inputs, &features)?;
+        let d = model.diameter;
+        Ok(centers_from(inputs.nodes(), &out, cfg)
+            .into_iter()
+            .map(|(c, score)| Center { position: c.cast::<f64>() * d, score: score as f64 })
+            .collect())
+    }
+}
+
+impl Focuser for LearnedFocuser {
+    fn name(&self) -> &'static str {
+        "learned"
+    }
+
+    fn focus(&self, scene: &SceneData, model: &PreparedModel) -> Vec<Center> {
+        match self.try_focus(scene, model) {
+            Ok(c) => c,
+            Err(e) => {
+                tracing::error!(error = %e, "learned focusing failed; using point-pair focusing for this scene");
+                metrics::counter!("focusreg_learned_fallbacks_total").increment(1);
+                self.fallback.focus(scene, model)
+            }
+        }
+    }
+}

@@ -1,0 +1,23 @@
+//! The learned 3DFMNet stages, served with ONNX Runtime.
+//!
+//! Data flow of learned focusing: the scene (already voxelised and without support planes, as
+//! for every focuser) and the model are scaled to model diameters ([`config`]); [`inputs`]
+//! builds the KPConv pyramid, neighbour indices and superpoint graph; the graph runs in ONNX
+//! Runtime ([`runtime`]): once per CAD model for the model branch, once per scene for the
+//! scene branch; [`focuser`] shifts the superpoints by their predicted offsets, keeps the
+//! object ones and clusters them into centers.
+//!
+//! Training is tooling (`train/`, PyTorch): it reads samples written by [`dataset`] and ships
+//! ONNX graphs and `config.json` in `models/focus/`.
+
+pub mod config;
+pub mod dataset;
+pub mod focuser;
+pub mod inputs;
+pub mod npy;
+pub mod runtime;
+pub mod targets;
+
+pub use config::FocusNetConfig;
+pub use focuser::LearnedFocuser;
+pub use runtime::{FocusNetwork, LearnedError, ModelFeatures};

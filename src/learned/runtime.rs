@@ -1,0 +1,263 @@
+//! The focusing network in ONNX Runtime: one environment per process, a pool of sessions per
+//! graph (one per worker, each with one intra-op thread: on a small CPU, parallelism comes from
+//! running several requests at once, not from splitting one).
+//!
+//! The library is loaded at run time (`ORT_DYLIB_PATH`, else `libonnxruntime.so` beside the
+//! binary or on the loader path); a missing or too old library is an error here, not a panic.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Condvar, Mutex, OnceLock};
+
+use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
+use ort::value::Tensor;
+
+use super::config::FocusNetConfig;
+use super::inputs::NetInputs;
+
+/// What can go wrong loading or running the network.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnedError {
+    #[error("ONNX Runtime library: {0}")]
+    Library(String),
+    #[error("{path}: {reason}")]
+    Weights { path: String, reason: String },
+    #[error("inference: {0}")]
+    Inference(String),
+    #[error("model features were computed by another network ({found}, this server runs {expected})")]
+    StaleFeatures { found: String, expected: String },
+}
+
+static ENV: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
+
+/// Where the ONNX Runtime library is looked for.
+pub fn library_path() -> PathBuf {
+    match std::env::var("ORT_DYLIB_PATH") {
+        Ok(s) if !s.is_empty() => PathBuf::from(s),
+        _ => PathBuf::from(format!(
+            "{}onnxruntime{}",
+            std::env::consts::DLL_PREFIX,
+            std::env::consts::DLL_SUFFIX
+        )),
+    }
+}
+
+fn environment() -> Result<&'static ort::environment::Environment, LearnedError> {
+    ENV.get_or_init(|| {
+        let path = library_path();
+        ort::init_from(&path)
+            .map_err(|e| format!("{e} (set ORT_DYLIB_PATH; scripts/setup.sh installs it into .ort/lib)"))?
+            .with_name("focusreg")
+            .build()
+            .map_err(|e| e.to_string())
+    })
+    .as_ref()
+    .map_err(|e| LearnedError::Library(e.clone()))
+}
+
+/// A fixed set of sessions of one graph; `run` borrows one, waiting if all are busy.
+struct SessionPool {
+    free: Mutex<Vec<Session>>,
+    ready: Condvar,
+}
+
+impl SessionPool {
+    fn load(path: &Path, count: usize, threads: usize) -> Result<Self, LearnedError> {
+        let env = environment()?;
+        let weights = |reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
+        let bytes = std::fs::read(path).map_err(|e| weights(e.to_string()))?;
+        let mut sessions = Vec::with_capacity(count);
+        for _ in 0..count.max(1) {
+            let session = Session::builder(env)
+                .map_err(|e| weights(e.to_string()))?
+                .with_optimization_level(GraphOptimizationLevel::Level3)
+                .map_err(|e| weights(e.to_string()))?
+                .with_intra_threads(threads)
+                .map_err(|e| weights(e.to_string()))?
+                .with_intra_op_spinning(false)
+                .map_err(|e| weights(e.to_string()))?
+                .commit_from_memory(&bytes)
+                .map_err(|e| weights(e.to_string()))?;
+            sessions.push(session);
+        }
+        Ok(Self { free: Mutex::new(sessions), ready: Condvar::new() })
+    }
+
+    fn with<R>(&self, f: impl FnOnce(&mut Session) -> R) -> R {
+        let mut session = {
+            let mut free = self.free.lock().unwrap_or_else(|p| p.into_inner());
+            loop {
+                if let Some(s) = free.pop() {
+                    break s;
+                }
+                free = self.ready.wait(free).unwrap_or_else(|p| p.into_inner());
+            }
+        };
+        let out = f(&mut session);
+        self.free.lock().unwrap_or_else(|p| p.into_inner()).push(session);
+        self.ready.notify_one();
+        out
+    }
+}
+
+/// Per-layer model features `[layers, nodes, d_model]`: what the model branch computes once
+/// per CAD model, tagged with the network that made them.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModelFeatures {
+    pub network: String,
+    pub shape: [usize; 3],
+    pub data: Vec<f32>,
+}
+
+/// Raw scene-branch outputs per superpoint.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneOutputs {
+    pub objectness: Vec<f32>,
+    /// `n x 3`, diameters.
+    pub offset: Vec<f32>,
+}
+
+/// The shipped focusing network: both graphs and their frozen pre-processing.
+pub struct FocusNetwork {
+    pub config: FocusNetConfig,
+    /// Identifies the weights (content hash), stored with the model features they produce.
+    pub id: String,
+    model_branch: SessionPool,
+    scene_branch: SessionPool,
+}
+
+/// Names of the branch inputs, in graph order (see train/focusnet.py).
+const BRANCH_INPUTS: [&str; 11] = [
+    "points_0",
+    "points_1",
+    "points_2",
+    "neighbors_0",
+    "neighbors_1",
+    "neighbors_2",
+    "pool_1",
+    "pool_2",
+    "knn",
+    "dist",
+    "angle",
+];
+
+fn tensor<T: ort::value::PrimitiveTensorElementType + Clone + std::fmt::Debug + 'static>(
+    shape: Vec<usize>,
+    data: Vec<T>,
+) -> Result<ort::value::DynValue, LearnedError> {
+    let shape: Vec<i64> = shape.into_iter().map(|d| d as i64).collect();
+    Tensor::from_array((shape, data))
+        .map(|t| t.into_dyn())
+        .map_err(|e| LearnedError::Inference(e.to_string()))
+}
+
+fn branch_values(inp: &NetInputs) -> Result<Vec<(&'static str, ort::value::DynValue)>, LearnedError> {
+    if inp.levels.len() != 3 {
+        return Err(LearnedError::Inference(format!("the graph takes 3 levels, got {}", inp.levels.len())));
+    }
+    let mut v = Vec::with_capacity(12);
+    for (l, level) in inp.levels.iter().enumerate() {
+        let pts: Vec<f32> = level.points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        v.push((BRANCH_INPUTS[l], tensor(vec![level.len(), 3], pts)?));
+    }
+    for (l, level) in inp.levels.iter().enumerate() {
+        v.push((BRANCH_INPUTS[3 + l], tensor(vec![level.len(), level.width], level.neighbors.clone())?));
+    }
+    for (l, pool) in inp.pools.iter().enumerate() {
+        v.push((
+            BRANCH_INPUTS[6 + l],
+            tensor(vec![inp.levels[l + 1].len(), pool.width], pool.indices.clone())?,
+        ));
+    }
+    let g = &inp.graph;
+    let n = inp.nodes().len();
+    v.push(("knn", tensor(vec![n, g.k], g.knn.clone())?));
+    v.push(("dist", tensor(vec![n, g.k], g.dist.clone())?));
+    v.push(("angle", tensor(vec![n, g.k, g.angle_k], g.angle.clone())?));
+    Ok(v)
+}
+
+fn extract(
+    outputs: &ort::session::SessionOutputs,
+    name: &str,
+) -> Result<(Vec<usize>, Vec<f32>), LearnedError> {
+    let value =
+        outputs.get(name).ok_or_else(|| LearnedError::Inference(format!("graph has no output '{name}'")))?;
+    let (shape, data) =
+        value.try_extract_tensor::<f32>().map_err(|e| LearnedError::Inference(e.to_string()))?;
+    Ok((shape.iter().map(|&d| d as usize).collect(), data.to_vec()))
+}
+
+impl FocusNetwork {
+    /// Loads `dir/{config.json, model_branch.onnx, scene_branch.onnx}` with `sessions` sessions
+    /// per graph.
+    pub fn load(dir: &Path, sessions: usize, threads: usize) -> Result<Self, LearnedError> {
+        let cfg_path = dir.join("config.json");
+        let weights =
+            |path: &Path, reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
+        let text = std::fs::read(&cfg_path).map_err(|e| weights(&cfg_path, e.to_string()))?;
+        let config: FocusNetConfig =
+            serde_json::from_slice(&text).map_err(|e| weights(&cfg_path, e.to_string()))?;
+        config.validate().map_err(|e| weights(&cfg_path, e))?;
+        let model_path = dir.join("model_branch.onnx");
+        let scene_path = dir.join("scene_branch.onnx");
+        let mut hash = crc32fast::Hasher::new();
+        for p in [&cfg_path, &model_path, &scene_path] {
+            hash.update(&std::fs::read(p).map_err(|e| weights(p, e.to_string()))?);
+        }
+        Ok(Self {
+            config,
+            id: format!("focusnet-{:08x}", hash.finalize()),
+            model_branch: SessionPool::load(&model_path, sessions, threads)?,
+            scene_branch: SessionPool::load(&scene_path, sessions, threads)?,
+        })
+    }
+
+    /// Runs the model branch.
+    pub fn model_features(&self, inp: &NetInputs) -> Result<ModelFeatures, LearnedError> {
+        let values = branch_values(inp)?;
+        let (shape, data) = self.model_branch.with(|s| {
+            let out = s.run(values).map_err(|e| LearnedError::Inference(e.to_string()))?;
+            extract(&out, "model_layers")
+        })?;
+        let shape: [usize; 3] = shape
+            .try_into()
+            .map_err(|s: Vec<usize>| LearnedError::Inference(format!("model_layers has shape {s:?}")))?;
+        Ok(ModelFeatures { network: self.id.clone(), shape, data })
+    }
+
+    /// Runs the scene branch against stored model features.
+    pub fn scene_outputs(
+        &self,
+        inp: &NetInputs,
+        model: &ModelFeatures,
+    ) -> Result<SceneOutputs, LearnedError> {
+        if model.network != self.id {
+            return Err(LearnedError::StaleFeatures {
+                found: model.network.clone(),
+                expected: self.id.clone(),
+            });
+        }
+        let n = inp.nodes().len();
+        let g = &inp.graph;
+        let geodesic = g
+            .geodesic
+            .clone()
+            .ok_or_else(|| LearnedError::Inference("scene inputs need geodesic distances".into()))?;
+        let mut values = branch_values(inp)?;
+        values.push(("geodesic", tensor(vec![n, g.k], geodesic)?));
+        values.push(("model_layers", tensor(model.shape.to_vec(), model.data.clone())?));
+        let (objectness, offset) = self.scene_branch.with(|s| {
+            let out = s.run(values).map_err(|e| LearnedError::Inference(e.to_string()))?;
+            Ok::<_, LearnedError>((extract(&out, "objectness")?.1, extract(&out, "offset")?.1))
+        })?;
+        if objectness.len() != n || offset.len() != 3 * n {
+            return Err(LearnedError::Inference(format!(
+                "outputs for {} / {} nodes, expected {n}",
+                objectness.len(),
+                offset.len() / 3
+            )));
+        }
+        Ok(SceneOutputs { objectness, offset })
+    }
+}

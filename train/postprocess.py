@@ -1,0 +1,59 @@
+"""Inference post-processing, mirrored exactly by src/learned/focuser.rs: shift object nodes by
+their offsets, DBSCAN (scikit-learn conventions, scan by index), mean per cluster."""
+import numpy as np
+
+
+def dbscan(points, eps, min_samples):
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), 0
+    d2 = ((points[:, None, :] - points[None, :, :]) ** 2).sum(-1)
+    nbrs = [np.nonzero(d2[i] <= eps * eps)[0] for i in range(n)]
+    core = np.array([len(x) >= min_samples for x in nbrs])
+    labels = -np.ones(n, dtype=np.int64)
+    c = 0
+    for seed in range(n):
+        if labels[seed] >= 0 or not core[seed]:
+            continue
+        labels[seed] = c
+        stack = [seed]
+        while stack:
+            i = stack.pop()
+            for j in nbrs[i]:
+                if labels[j] < 0:
+                    labels[j] = c
+                    if core[j]:
+                        stack.append(j)
+        c += 1
+    return labels, c
+
+
+def centers_from(nodes, objectness, offset, cfg):
+    """Centers [K, 3] and scores [K] (sum of object probabilities), best first."""
+    keep = objectness > cfg["objectness_logit"]
+    shifted = (nodes + offset)[keep]
+    prob = 1.0 / (1.0 + np.exp(-objectness[keep]))
+    labels, k = dbscan(shifted, cfg["dbscan_eps"], cfg["dbscan_min_samples"])
+    centers, scores = [], []
+    for c in range(k):
+        m = labels == c
+        centers.append(shifted[m].mean(0))
+        scores.append(prob[m].sum())
+    order = np.argsort(-np.array(scores), kind="stable") if scores else np.zeros(0, dtype=np.int64)
+    return np.array(centers, dtype=np.float32).reshape(-1, 3)[order], np.array(scores, dtype=np.float32)[order]
+
+
+def center_scores(pred, scores, gt, radius):
+    """One-to-one matching by decreasing score; a hit lies within `radius`. Returns (tp, n_pred, n_gt)."""
+    used = np.zeros(len(gt), dtype=bool)
+    tp = 0
+    for p in pred:
+        if len(gt) == 0:
+            break
+        d = np.linalg.norm(gt - p, axis=1)
+        d[used] = np.inf
+        j = int(np.argmin(d))
+        if d[j] <= radius:
+            used[j] = True
+            tp += 1
+    return tp, len(pred), len(gt)
