@@ -29,6 +29,45 @@ pub struct Args {
     /// Worker threads for the parallel kernels (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Also time the focusing network (one ORT thread) on a scene of this many level-0 points,
+    /// if the network in `--models-dir` loads.
+    #[arg(long, default_value_t = 4096)]
+    focus_points: usize,
+    #[arg(long, env = "FOCUSREG_MODELS_DIR", default_value = "models")]
+    models_dir: std::path::PathBuf,
+}
+
+/// Times the learned focusing stage on the scan-like surface scaled so that its first grid
+/// level holds about `n` points: input building (Rust) and the scene graph (ONNX Runtime).
+fn time_focus_network(args: &Args) {
+    use focusreg::learned::inputs::build;
+    let net = match focusreg::learned::FocusNetwork::load(&args.models_dir.join("focus"), 1, 1) {
+        Ok(n) => n,
+        Err(e) => return println!("focusing network: not timed ({e})"),
+    };
+    let cfg = &net.config;
+    // In diameters: a surface with level-0 spacing, n points.
+    let side = (args.focus_points as f32).sqrt();
+    let pts: Vec<Point3<f32>> = (0..args.focus_points)
+        .map(|i| {
+            let (x, y) = ((i as f32 % side) * cfg.voxel_l0, (i as f32 / side).floor() * cfg.voxel_l0);
+            Point3::new(x, y, 0.3 * (2.0 * x).sin() * (1.5 * y).cos())
+        })
+        .collect();
+    let model_pts: Vec<Point3<f32>> =
+        pts.iter().step_by(4).map(|p| Point3::new(p.x * 0.25, p.y * 0.25, p.z)).collect();
+    let Some(model_in) = build(&model_pts, cfg, false) else { return };
+    let Ok(features) = net.model_features(&model_in) else { return };
+    let mut inputs = None;
+    let prep = median_ms(args.repeats.max(5), || inputs = build(&pts, cfg, true));
+    let Some(inputs) = inputs else { return };
+    let _ = net.scene_outputs(&inputs, &features); // the first run allocates
+    let infer = median_ms(args.repeats.max(5), || {
+        std::hint::black_box(net.scene_outputs(&inputs, &features).ok());
+    });
+    let n0 = inputs.levels[0].len();
+    println!("{:<34} {n0:>10} {prep:>12.1}", "focus net inputs (pyramid, graphs)");
+    println!("{:<34} {n0:>10} {infer:>12.1}", "focus net scene branch (ORT, 1 thr)");
 }
 
 /// A scan-like surface: a height field with bumps over a square sized for ~1 mm spacing at 100k.
@@ -140,5 +179,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }),
         );
     }
+    time_focus_network(&args);
     Ok(())
 }

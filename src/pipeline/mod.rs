@@ -45,8 +45,9 @@ pub struct RegisterOptions {
 }
 
 /// What `auto` focusing means where the network is loaded: the stage with the better
-/// measured dev-set MF (BENCHMARKS.md, "Learned focusing").
-pub const AUTO_FOCUS: FocusMethod = FocusMethod::Learned;
+/// measured dev-set MF (BENCHMARKS.md, "Learned focusing"). Today point-pair voting: the
+/// shipped network's end-to-end MF is 91.5 against 92.8.
+pub const AUTO_FOCUS: FocusMethod = FocusMethod::Geometric;
 
 /// The focusing stage of a request. Matching is point-pair matching either way.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
