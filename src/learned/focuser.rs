@@ -61,8 +61,8 @@ pub fn centers_from(
     for (i, label) in labels.iter().enumerate() {
         if let Some(c) = label {
             let e = &mut sums[*c as usize];
-            for a in 0..3 {
-                e.0[a] += shifted[i][a] as f64;
+            for (acc, v) in e.0.iter_mut().zip(shifted[i].iter()) {
+                *acc += *v as f64;
             }
             e.1 += 1;
             e.2 += prob[i];

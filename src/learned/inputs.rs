@@ -204,7 +204,7 @@ fn geodesic_distances(nodes: &[Point3<f32>], knn: &[i64], k: usize, cfg: &FocusN
         }
     }
     for list in &mut adj {
-        list.sort_by(|a, b| a.0.cmp(&b.0));
+        list.sort_by_key(|e| e.0);
         list.dedup_by_key(|e| e.0);
     }
     let cap = cfg.geodesic_cap;
