@@ -358,9 +358,10 @@ mod tests {
     #[test]
     fn separated_parts_are_far_apart_along_the_surface() {
         let cfg = FocusNetConfig::default();
-        // Two sheets 0.3 diameters apart in z: kNN crosses the gap, the surface graph does not.
+        // Two sheets 0.45 diameters apart in z, wider than a surface edge (1.75 node voxels =
+        // 0.35): kNN crosses the gap near the sheets' borders, the surface graph never does.
         let mut pts = plane(10_000, 3);
-        pts.extend(plane(10_000, 4).into_iter().map(|p| Point3::new(p.x, p.y, p.z + 0.3)));
+        pts.extend(plane(10_000, 4).into_iter().map(|p| Point3::new(p.x, p.y, p.z + 0.45)));
         let inp = build(&pts, &cfg, true).unwrap();
         let g = &inp.graph;
         let nodes = inp.nodes();
@@ -369,7 +370,7 @@ mod tests {
         for i in 0..nodes.len() {
             for m in 1..g.k {
                 let j = g.knn[i * g.k + m] as usize;
-                if (nodes[i].z > 0.15) != (nodes[j].z > 0.15) {
+                if (nodes[i].z > 0.2) != (nodes[j].z > 0.2) {
                     crossing += 1;
                     assert_eq!(geo[i * g.k + m], cfg.geodesic_cap);
                 }
