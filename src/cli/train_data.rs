@@ -14,6 +14,7 @@ use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
 use focusreg::dataset::BenchSet;
 use focusreg::geometry::transform::{Pose, pose_from_row_major};
 use focusreg::learned::dataset::{write_inputs, write_targets};
+use focusreg::learned::focuser::{model_inputs, to_diameters};
 use focusreg::learned::inputs::build;
 use focusreg::learned::targets::{Truth, focus_targets};
 use focusreg::learned::{FocusNetConfig, inputs::NetInputs};
@@ -67,8 +68,7 @@ pub fn run(args: Args) -> Result<()> {
                 let mesh = read_mesh(&set.model_path(info), &read)?;
                 let model = PreparedModel::prepare(&mesh, &PrepareParams::default())
                     .with_context(|| format!("preparing {object}"))?;
-                let scaled = scale(&model.samples.points, model.diameter);
-                let inputs = build(&scaled, &cfg, false).context("empty model")?;
+                let inputs = model_inputs(&model, &cfg).context("empty model")?;
                 let syms =
                     info.symmetries.iter().map(|s| pose_from_row_major(s)).collect::<Result<Vec<_>, _>>()?;
                 let syms = if syms.is_empty() { vec![Pose::identity()] } else { syms };
@@ -84,7 +84,7 @@ pub fn run(args: Args) -> Result<()> {
                     continue;
                 }
             };
-            let scaled = scale(&scene.fine.points, model.diameter);
+            let scaled = to_diameters(&scene.fine.points, model.diameter);
             let Some(scene_inputs) = build(&scaled, &cfg, true) else { continue };
             if args.calibrate {
                 for (l, level) in scene_inputs.levels.iter().enumerate() {
@@ -144,11 +144,6 @@ pub fn run(args: Args) -> Result<()> {
     }
     println!("{written} samples in {}", args.out.display());
     Ok(())
-}
-
-fn scale(points: &[Point3<f32>], diameter: f64) -> Vec<Point3<f32>> {
-    let s = (1.0 / diameter) as f32;
-    points.iter().map(|p| Point3::new(p.x * s, p.y * s, p.z * s)).collect()
 }
 
 fn neighbor_counts(points: &[Point3<f32>], radius: f32) -> Vec<usize> {

@@ -9,8 +9,9 @@ use std::path::{Path, PathBuf};
 use std::sync::{Condvar, Mutex, OnceLock};
 
 use ort::session::Session;
+use ort::session::SessionInputValue;
 use ort::session::builder::GraphOptimizationLevel;
-use ort::value::Tensor;
+use ort::value::TensorRef;
 
 use super::config::FocusNetConfig;
 use super::inputs::NetInputs;
@@ -141,39 +142,44 @@ const BRANCH_INPUTS: [&str; 11] = [
     "angle",
 ];
 
-fn tensor<T: ort::value::PrimitiveTensorElementType + Clone + std::fmt::Debug + 'static>(
-    shape: Vec<usize>,
-    data: Vec<T>,
-) -> Result<ort::value::DynValue, LearnedError> {
-    let shape: Vec<i64> = shape.into_iter().map(|d| d as i64).collect();
-    Tensor::from_array((shape, data))
-        .map(|t| t.into_dyn())
+/// A borrowed input: the graph reads the inputs' own buffers, nothing is copied per request.
+fn view<'a, T: ort::value::PrimitiveTensorElementType + Clone + std::fmt::Debug + 'static>(
+    shape: &[usize],
+    data: &'a [T],
+) -> Result<SessionInputValue<'a>, LearnedError> {
+    let shape: Vec<i64> = shape.iter().map(|&d| d as i64).collect();
+    TensorRef::from_array_view((shape, data))
+        .map(SessionInputValue::from)
         .map_err(|e| LearnedError::Inference(e.to_string()))
 }
 
-fn branch_values(inp: &NetInputs) -> Result<Vec<(&'static str, ort::value::DynValue)>, LearnedError> {
+/// Level points as flat `x y z` rows (the one input stored in another layout).
+fn flat_points(inp: &NetInputs) -> Vec<Vec<f32>> {
+    inp.levels.iter().map(|l| l.points.iter().flat_map(|p| [p.x, p.y, p.z]).collect()).collect()
+}
+
+fn branch_values<'a>(
+    inp: &'a NetInputs,
+    points: &'a [Vec<f32>],
+) -> Result<Vec<(&'static str, SessionInputValue<'a>)>, LearnedError> {
     if inp.levels.len() != 3 {
         return Err(LearnedError::Inference(format!("the graph takes 3 levels, got {}", inp.levels.len())));
     }
-    let mut v = Vec::with_capacity(12);
+    let mut v = Vec::with_capacity(13);
     for (l, level) in inp.levels.iter().enumerate() {
-        let pts: Vec<f32> = level.points.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
-        v.push((BRANCH_INPUTS[l], tensor(vec![level.len(), 3], pts)?));
+        v.push((BRANCH_INPUTS[l], view(&[level.len(), 3], &points[l])?));
     }
     for (l, level) in inp.levels.iter().enumerate() {
-        v.push((BRANCH_INPUTS[3 + l], tensor(vec![level.len(), level.width], level.neighbors.clone())?));
+        v.push((BRANCH_INPUTS[3 + l], view(&[level.len(), level.width], &level.neighbors)?));
     }
     for (l, pool) in inp.pools.iter().enumerate() {
-        v.push((
-            BRANCH_INPUTS[6 + l],
-            tensor(vec![inp.levels[l + 1].len(), pool.width], pool.indices.clone())?,
-        ));
+        v.push((BRANCH_INPUTS[6 + l], view(&[inp.levels[l + 1].len(), pool.width], &pool.indices)?));
     }
     let g = &inp.graph;
     let n = inp.nodes().len();
-    v.push(("knn", tensor(vec![n, g.k], g.knn.clone())?));
-    v.push(("dist", tensor(vec![n, g.k], g.dist.clone())?));
-    v.push(("angle", tensor(vec![n, g.k, g.angle_k], g.angle.clone())?));
+    v.push(("knn", view(&[n, g.k], &g.knn)?));
+    v.push(("dist", view(&[n, g.k], &g.dist)?));
+    v.push(("angle", view(&[n, g.k, g.angle_k], &g.angle)?));
     Ok(v)
 }
 
@@ -215,7 +221,8 @@ impl FocusNetwork {
 
     /// Runs the model branch.
     pub fn model_features(&self, inp: &NetInputs) -> Result<ModelFeatures, LearnedError> {
-        let values = branch_values(inp)?;
+        let points = flat_points(inp);
+        let values = branch_values(inp, &points)?;
         let (shape, data) = self.model_branch.with(|s| {
             let out = s.run(values).map_err(|e| LearnedError::Inference(e.to_string()))?;
             extract(&out, "model_layers")
@@ -242,11 +249,12 @@ impl FocusNetwork {
         let g = &inp.graph;
         let geodesic = g
             .geodesic
-            .clone()
+            .as_deref()
             .ok_or_else(|| LearnedError::Inference("scene inputs need geodesic distances".into()))?;
-        let mut values = branch_values(inp)?;
-        values.push(("geodesic", tensor(vec![n, g.k], geodesic)?));
-        values.push(("model_layers", tensor(model.shape.to_vec(), model.data.clone())?));
+        let points = flat_points(inp);
+        let mut values = branch_values(inp, &points)?;
+        values.push(("geodesic", view(&[n, g.k], geodesic)?));
+        values.push(("model_layers", view(&model.shape, &model.data)?));
         let (objectness, offset) = self.scene_branch.with(|s| {
             let out = s.run(values).map_err(|e| LearnedError::Inference(e.to_string()))?;
             Ok::<_, LearnedError>((extract(&out, "objectness")?.1, extract(&out, "offset")?.1))
