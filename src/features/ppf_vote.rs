@@ -67,7 +67,7 @@ pub fn vote(
     let alpha_scale = na as f32 / two_pi;
     refs.par_iter()
         .map_init(
-            || vec![0u32; cells],
+            || Accumulator::new(cells),
             |acc, &r| {
                 let sr = &scene.points[r];
                 let nr = &scene.normals[r];
@@ -98,14 +98,13 @@ pub fn vote(
                             a += two_pi;
                         }
                         let bin = ((a * alpha_scale) as usize).min(na - 1);
-                        acc[e.first as usize * na + bin] += 1;
+                        acc.add(e.first as usize * na + bin);
                     }
                 }
                 if !touched_any {
                     return Vec::new();
                 }
-                let peaks = top_cells(acc, params.peaks_per_ref);
-                acc.iter_mut().for_each(|c| *c = 0);
+                let peaks = acc.take_top(params.peaks_per_ref);
                 peaks
                     .into_iter()
                     .map(|(cell, votes)| {
@@ -121,15 +120,52 @@ pub fn vote(
         .collect()
 }
 
-/// The `k` largest non-zero cells (index, count), largest first.
-fn top_cells(acc: &[u32], k: usize) -> Vec<(usize, u32)> {
+/// One reference point's (model point, alpha) vote counts. A reference touches a few thousand
+/// of the model's `points x bins` cells, so the touched ones are listed: finding the peaks and
+/// clearing for the next reference cost what was voted, not the size of the model.
+struct Accumulator {
+    counts: Vec<u32>,
+    touched: Vec<u32>,
+}
+
+impl Accumulator {
+    fn new(cells: usize) -> Self {
+        Self { counts: vec![0; cells], touched: Vec::new() }
+    }
+
+    #[inline]
+    fn add(&mut self, cell: usize) {
+        let c = &mut self.counts[cell];
+        if *c == 0 {
+            self.touched.push(cell as u32);
+        }
+        *c += 1;
+    }
+
+    /// The `k` largest cells (index, count), largest first, ties to the lower index; leaves
+    /// the accumulator empty.
+    fn take_top(&mut self, k: usize) -> Vec<(usize, u32)> {
+        let best = top_cells(self.touched.iter().map(|&i| (i as usize, self.counts[i as usize])), k);
+        for &i in &self.touched {
+            self.counts[i as usize] = 0;
+        }
+        self.touched.clear();
+        best
+    }
+}
+
+/// The `k` largest non-zero cells of `(index, count)` pairs in any order: largest count
+/// first, ties to the lower index (the order does not change the answer).
+fn top_cells(cells: impl Iterator<Item = (usize, u32)>, k: usize) -> Vec<(usize, u32)> {
     let mut best: Vec<(usize, u32)> = Vec::with_capacity(k + 1);
-    for (i, &c) in acc.iter().enumerate() {
-        if c == 0 || (best.len() == k && c <= best[k - 1].1) {
+    // `a` ranks before `b`.
+    let before = |a: &(usize, u32), b: &(usize, u32)| a.1 > b.1 || (a.1 == b.1 && a.0 < b.0);
+    for cell in cells {
+        if k == 0 || cell.1 == 0 || (best.len() == k && !before(&cell, &best[k - 1])) {
             continue;
         }
-        let pos = best.partition_point(|b| b.1 >= c);
-        best.insert(pos, (i, c));
+        let pos = best.partition_point(|b| before(b, &cell));
+        best.insert(pos, cell);
         best.truncate(k);
     }
     best
@@ -193,7 +229,17 @@ mod tests {
 
     #[test]
     fn top_cells_orders_and_limits() {
-        assert_eq!(top_cells(&[0, 5, 2, 9, 5], 2), vec![(3, 9), (1, 5)]);
-        assert_eq!(top_cells(&[0, 0], 3), vec![]);
+        let dense = |c: &[u32], k| top_cells(c.iter().copied().enumerate(), k);
+        assert_eq!(dense(&[0, 5, 2, 9, 5], 2), vec![(3, 9), (1, 5)]);
+        assert_eq!(dense(&[0, 0], 3), vec![]);
+        // Any visiting order gives the same cells, ties to the lower index.
+        let shuffled = [(4, 5), (2, 2), (3, 9), (1, 5), (0, 0)];
+        assert_eq!(top_cells(shuffled.into_iter(), 2), vec![(3, 9), (1, 5)]);
+        let mut acc = Accumulator::new(6);
+        for c in [5, 1, 5, 3, 1, 5] {
+            acc.add(c);
+        }
+        assert_eq!(acc.take_top(2), vec![(5, 3), (1, 2)]);
+        assert!(acc.counts.iter().all(|&c| c == 0) && acc.touched.is_empty());
     }
 }
