@@ -12,6 +12,7 @@ mod register;
 mod serve;
 mod synth;
 mod train_data;
+mod train_match_data;
 
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
@@ -45,6 +46,8 @@ enum Command {
     Synth(synth::Args),
     /// Turn labelled synth sets into focusing-network training samples (train/ reads them).
     TrainData(train_data::Args),
+    /// Turn labelled synth sets into matching-network training samples (one crop per instance).
+    TrainMatchData(train_match_data::Args),
 }
 
 /// Logs go to standard error, as text or (for `serve --log-json`) JSON lines; `RUST_LOG`
@@ -73,6 +76,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Eval(args) => eval::run(args),
         Command::Synth(args) => synth::run(args),
         Command::TrainData(args) => train_data::run(args),
+        Command::TrainMatchData(args) => train_match_data::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

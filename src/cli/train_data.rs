@@ -151,11 +151,11 @@ fn neighbor_counts(points: &[Point3<f32>], radius: f32) -> Vec<usize> {
     points.iter().map(|p| index.within(p, radius).len()).collect()
 }
 
-fn set_name(dir: &Path) -> String {
+pub(crate) fn set_name(dir: &Path) -> String {
     dir.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "set".into())
 }
 
-fn read_labels(path: &Path, n: usize) -> Result<Vec<i16>> {
+pub(crate) fn read_labels(path: &Path, n: usize) -> Result<Vec<i16>> {
     let bytes = std::fs::read(path)?;
     anyhow::ensure!(bytes.len() == 2 * n, "{}: {} bytes for {n} points", path.display(), bytes.len());
     Ok(bytes.chunks_exact(2).map(|b| i16::from_le_bytes([b[0], b[1]])).collect())

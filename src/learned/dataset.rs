@@ -10,12 +10,17 @@
 //! <sample>/model_*.npy           the same for the model (no geodesic)
 //! <sample>/node_instance.npy, node_offset.npy, pairs.npy, centers.npy   targets
 //! ```
+//!
+//! Matching samples (one crop each) use prefixes `crop_` and `model_` (both with geodesics),
+//! plus `<prefix>_up_1.npy` (level-1 parents), `crop_inst_{1,2}.npy` and `gt_pose.npy`.
 
 use std::path::Path;
 
 use nalgebra::Point3;
 
 use super::inputs::{Level, NetInputs, NodeGraph, Pool};
+use super::match_inputs::MatchSide;
+use super::match_targets::MatchTargets;
 use super::npy::Array;
 use super::targets::FocusTargets;
 
@@ -86,4 +91,24 @@ pub fn write_targets(dir: &Path, t: &FocusTargets, n_model_nodes: usize) -> std:
     Array::new(vec![n, n_model_nodes], t.pairs.clone()).write(&dir.join("pairs.npy"))?;
     Array::new(vec![t.centers.len() / 3, 3], t.centers.clone()).write(&dir.join("centers.npy"))?;
     Ok(())
+}
+
+/// Writes one side of a matching sample: its inputs (`prefix_*`) and `prefix_up_1.npy`.
+pub fn write_match_side(dir: &Path, prefix: &str, side: &MatchSide) -> std::io::Result<()> {
+    write_inputs(dir, prefix, &side.inputs)?;
+    Array::new(vec![side.up_1.len()], side.up_1.clone()).write(&dir.join(format!("{prefix}_up_1.npy")))
+}
+
+/// Reads back what [`write_match_side`] wrote.
+pub fn read_match_side(dir: &Path, prefix: &str, levels: usize) -> Result<MatchSide, String> {
+    let inputs = read_inputs(dir, prefix, levels)?;
+    let up_1 = Array::<i64>::read(&dir.join(format!("{prefix}_up_1.npy")))?.data;
+    Ok(MatchSide { inputs, up_1 })
+}
+
+/// Writes the targets of a matching sample (`crop_inst_1.npy`, `crop_inst_2.npy`, `gt_pose.npy`).
+pub fn write_match_targets(dir: &Path, t: &MatchTargets) -> std::io::Result<()> {
+    Array::new(vec![t.inst_1.len()], t.inst_1.clone()).write(&dir.join("crop_inst_1.npy"))?;
+    Array::new(vec![t.inst_2.len()], t.inst_2.clone()).write(&dir.join("crop_inst_2.npy"))?;
+    Array::new(vec![4, 4], t.gt_pose.to_vec()).write(&dir.join("gt_pose.npy"))
 }

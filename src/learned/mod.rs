@@ -14,6 +14,8 @@ pub mod config;
 pub mod dataset;
 pub mod focuser;
 pub mod inputs;
+pub mod match_inputs;
+pub mod match_targets;
 pub mod npy;
 pub mod runtime;
 pub mod targets;
