@@ -57,8 +57,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let set = BenchSet::open(&args.set)?;
     std::fs::create_dir_all(&args.pred_out)
         .with_context(|| format!("creating {}", args.pred_out.display()))?;
-    let (pipeline, focus, net) = args.opts.pipeline()?;
-    let options = RegisterOptions { focus, ..args.opts.options() };
+    let loaded = args.opts.pipeline()?;
+    let pipeline = &loaded.pipeline;
+    let options = RegisterOptions { focus: loaded.focus, matching: loaded.matching, ..args.opts.options() };
     let read = ReadOptions::default();
     let mut models: BTreeMap<String, PreparedModel> = BTreeMap::new();
     let mut per_object_count: BTreeMap<String, usize> = BTreeMap::new();
@@ -80,10 +81,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let mesh = read_mesh(&path, &read).with_context(|| format!("reading {}", path.display()))?;
             let mut m = PreparedModel::prepare(&mesh, &PrepareParams::default())
                 .with_context(|| format!("preparing {object}"))?;
-            if let Some(net) = &net {
-                focusreg::learned::focuser::attach_model_features(&mut m, net)
-                    .with_context(|| format!("model branch of {object}"))?;
-            }
+            loaded.attach(&mut m).with_context(|| format!("model branches of {object}"))?;
             eprintln!("prepared {object} in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
             models.insert(object.to_string(), m);
         }

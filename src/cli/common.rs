@@ -6,8 +6,8 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use focusreg::focus::proposal::ProposalParams;
-use focusreg::learned::FocusNetwork;
-use focusreg::pipeline::{FocusMethod, Pipeline, RegisterOptions};
+use focusreg::learned::{FocusNetwork, MatchNetwork};
+use focusreg::pipeline::{FocusMethod, MatchMethod, Pipeline, RegisterOptions};
 
 /// Which focusing and matching stages to run.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -16,12 +16,17 @@ pub enum Method {
     Geometric,
     /// Learned 3DFMNet focusing (shipped weights) and point-pair matching.
     Learned,
+    /// Point-pair focusing and the learned dual-masking matching network.
+    LearnedMatching,
+    /// The full learned 3DFMNet: learned focusing and learned matching.
+    LearnedFull,
     /// The best measured combination whose parts are available here (see BENCHMARKS.md).
     Auto,
 }
 
-/// What `auto` runs when the network is available: the combination with the best dev-set MF.
+/// What `auto` runs when the networks are available: the combination with the best dev-set MF.
 pub const AUTO_FOCUS: FocusMethod = focusreg::pipeline::AUTO_FOCUS;
+pub const AUTO_MATCH: MatchMethod = focusreg::pipeline::AUTO_MATCH;
 
 /// Registration options of the CLI.
 #[derive(Args, Debug, Clone)]
@@ -43,32 +48,81 @@ pub struct RegisterArgs {
     /// Proposal ball radius in model radii.
     #[arg(long, default_value_t = ProposalParams::default().radius_factor)]
     pub proposal_radius: f64,
-    /// Folder of the shipped networks (`focus/` inside it).
+    /// Folder of the shipped networks (`focus/` and `match/` inside it).
     #[arg(long, env = "FOCUSREG_MODELS_DIR", default_value = "models")]
     pub models_dir: PathBuf,
 }
 
+/// The pipeline a command runs, the stages its requests use, and the loaded networks (whose
+/// model branches the command attaches to its prepared models).
+pub struct Loaded {
+    pub pipeline: Pipeline,
+    pub focus: FocusMethod,
+    pub matching: MatchMethod,
+    pub focus_net: Option<Arc<FocusNetwork>>,
+    pub match_net: Option<Arc<MatchNetwork>>,
+}
+
+impl Loaded {
+    /// Attaches the model branches of the loaded networks to a prepared model.
+    pub fn attach(&self, model: &mut focusreg::model::PreparedModel) -> anyhow::Result<()> {
+        if let Some(net) = &self.focus_net {
+            focusreg::learned::focuser::attach_model_features(model, net)?;
+        }
+        if let Some(net) = &self.match_net {
+            focusreg::learned::matcher::attach_match_features(model, net)?;
+        }
+        Ok(())
+    }
+}
+
+/// Loads one network: `None` when not wanted; with `auto` a missing one is a warning.
+fn load_net<T>(
+    wanted: bool,
+    auto: bool,
+    dir: PathBuf,
+    what: &str,
+    load: impl FnOnce(&std::path::Path) -> Result<T, focusreg::learned::LearnedError>,
+) -> anyhow::Result<Option<Arc<T>>> {
+    if !wanted {
+        return Ok(None);
+    }
+    match load(&dir) {
+        Ok(net) => Ok(Some(Arc::new(net))),
+        Err(e) if auto => {
+            eprintln!("warning: learned {what} unavailable ({e}); using the geometric stage");
+            Ok(None)
+        }
+        Err(e) => Err(e).with_context(|| format!("loading the {what} network from {}", dir.display())),
+    }
+}
+
 impl RegisterArgs {
-    /// The pipeline for `--method` and the focusing stage requests should use. `learned` fails
-    /// clearly without the network; `auto` falls back to geometric focusing (with a warning).
-    pub fn pipeline(&self) -> anyhow::Result<(Pipeline, FocusMethod, Option<Arc<FocusNetwork>>)> {
-        let wants_net = self.method == Method::Learned
-            || (self.method == Method::Auto && AUTO_FOCUS == FocusMethod::Learned);
-        if !wants_net {
-            return Ok((Pipeline::geometric(), FocusMethod::Geometric, None));
-        }
-        let dir = self.models_dir.join("focus");
-        match FocusNetwork::load(&dir, rayon::current_num_threads(), 1) {
-            Ok(net) => {
-                let net = Arc::new(net);
-                Ok((Pipeline::with_learned(Arc::clone(&net)), FocusMethod::Learned, Some(net)))
-            }
-            Err(e) if self.method == Method::Auto => {
-                eprintln!("warning: learned focusing unavailable ({e}); using geometric focusing");
-                Ok((Pipeline::geometric(), FocusMethod::Geometric, None))
-            }
-            Err(e) => Err(e).with_context(|| format!("loading the focusing network from {}", dir.display())),
-        }
+    /// The pipeline for `--method`. A learned stage fails clearly without its network; `auto`
+    /// falls back to the geometric stage (with a warning).
+    pub fn pipeline(&self) -> anyhow::Result<Loaded> {
+        let auto = self.method == Method::Auto;
+        let (want_focus, want_match) = match self.method {
+            Method::Geometric => (false, false),
+            Method::Learned => (true, false),
+            Method::LearnedMatching => (false, true),
+            Method::LearnedFull => (true, true),
+            Method::Auto => (AUTO_FOCUS == FocusMethod::Learned, AUTO_MATCH == MatchMethod::Learned),
+        };
+        let sessions = rayon::current_num_threads();
+        let focus_net = load_net(want_focus, auto, self.models_dir.join("focus"), "focusing", |d| {
+            FocusNetwork::load(d, sessions, 1)
+        })?;
+        let match_net = load_net(want_match, auto, self.models_dir.join("match"), "matching", |d| {
+            MatchNetwork::load(d, sessions, 1)
+        })?;
+        Ok(Loaded {
+            pipeline: Pipeline::with_networks(focus_net.clone(), match_net.clone()),
+            focus: if focus_net.is_some() { FocusMethod::Learned } else { FocusMethod::Geometric },
+            matching: if match_net.is_some() { MatchMethod::Learned } else { MatchMethod::Geometric },
+            focus_net,
+            match_net,
+        })
     }
 
     pub fn options(&self) -> RegisterOptions {

@@ -34,13 +34,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let model = PreparedModel::prepare(&mesh, &PrepareParams::default()).context("preparing the model")?;
     let scan =
         read_cloud(&args.scene, &read).with_context(|| format!("reading scene {}", args.scene.display()))?;
-    let (pipeline, focus, net) = args.opts.pipeline()?;
+    let loaded = args.opts.pipeline()?;
     let mut model = model;
-    if let Some(net) = &net {
-        focusreg::learned::focuser::attach_model_features(&mut model, net)?;
-    }
-    let options = focusreg::pipeline::RegisterOptions { focus, ..args.opts.options() };
-    let result = pipeline.register(&scan, &model, &options)?;
+    loaded.attach(&mut model)?;
+    let options = focusreg::pipeline::RegisterOptions {
+        focus: loaded.focus,
+        matching: loaded.matching,
+        ..args.opts.options()
+    };
+    let result = loaded.pipeline.register(&scan, &model, &options)?;
     if let Some(p) = &args.overlay {
         let poses: Vec<_> = result.instances.iter().map(|i| i.pose).collect();
         let file = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;

@@ -15,11 +15,16 @@ pub mod dataset;
 pub mod focuser;
 pub mod inputs;
 pub mod match_inputs;
+pub mod match_post;
+pub mod match_runtime;
 pub mod match_targets;
+pub mod matcher;
 pub mod npy;
 pub mod runtime;
 pub mod targets;
 
 pub use config::FocusNetConfig;
 pub use focuser::LearnedFocuser;
+pub use match_runtime::{MatchModelFeatures, MatchNetwork};
+pub use matcher::LearnedMatcher;
 pub use runtime::{FocusNetwork, LearnedError, ModelFeatures};

@@ -57,13 +57,13 @@ fn environment() -> Result<&'static ort::environment::Environment, LearnedError>
 }
 
 /// A fixed set of sessions of one graph; `run` borrows one, waiting if all are busy.
-struct SessionPool {
+pub(super) struct SessionPool {
     free: Mutex<Vec<Session>>,
     ready: Condvar,
 }
 
 impl SessionPool {
-    fn load(path: &Path, count: usize, threads: usize) -> Result<Self, LearnedError> {
+    pub(super) fn load(path: &Path, count: usize, threads: usize) -> Result<Self, LearnedError> {
         let env = environment()?;
         let weights = |reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
         let bytes = std::fs::read(path).map_err(|e| weights(e.to_string()))?;
@@ -84,7 +84,7 @@ impl SessionPool {
         Ok(Self { free: Mutex::new(sessions), ready: Condvar::new() })
     }
 
-    fn with<R>(&self, f: impl FnOnce(&mut Session) -> R) -> R {
+    pub(super) fn with<R>(&self, f: impl FnOnce(&mut Session) -> R) -> R {
         let mut session = {
             let mut free = self.free.lock().unwrap_or_else(|p| p.into_inner());
             loop {
@@ -143,7 +143,7 @@ const BRANCH_INPUTS: [&str; 11] = [
 ];
 
 /// A borrowed input: the graph reads the inputs' own buffers, nothing is copied per request.
-fn view<'a, T: ort::value::PrimitiveTensorElementType + Clone + std::fmt::Debug + 'static>(
+pub(super) fn view<'a, T: ort::value::PrimitiveTensorElementType + Clone + std::fmt::Debug + 'static>(
     shape: &[usize],
     data: &'a [T],
 ) -> Result<SessionInputValue<'a>, LearnedError> {
@@ -154,11 +154,11 @@ fn view<'a, T: ort::value::PrimitiveTensorElementType + Clone + std::fmt::Debug 
 }
 
 /// Level points as flat `x y z` rows (the one input stored in another layout).
-fn flat_points(inp: &NetInputs) -> Vec<Vec<f32>> {
+pub(super) fn flat_points(inp: &NetInputs) -> Vec<Vec<f32>> {
     inp.levels.iter().map(|l| l.points.iter().flat_map(|p| [p.x, p.y, p.z]).collect()).collect()
 }
 
-fn branch_values<'a>(
+pub(super) fn branch_values<'a>(
     inp: &'a NetInputs,
     points: &'a [Vec<f32>],
 ) -> Result<Vec<(&'static str, SessionInputValue<'a>)>, LearnedError> {
@@ -183,7 +183,7 @@ fn branch_values<'a>(
     Ok(v)
 }
 
-fn extract(
+pub(super) fn extract(
     outputs: &ort::session::SessionOutputs,
     name: &str,
 ) -> Result<(Vec<usize>, Vec<f32>), LearnedError> {

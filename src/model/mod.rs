@@ -14,7 +14,7 @@ use crate::geometry::voxel::voxel_downsample;
 
 /// Bumped whenever the content or meaning of [`PreparedModel`] changes, so that a model stored
 /// by an older build is recomputed instead of misread.
-pub const FEATURE_VERSION: u32 = 2;
+pub const FEATURE_VERSION: u32 = 3;
 
 /// How a model is prepared; the defaults follow the model's own size.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -87,6 +87,9 @@ pub struct PreparedModel {
     /// preparation time (tagged with that network; recomputed if another one serves later).
     #[serde(default)]
     pub learned: Option<crate::learned::ModelFeatures>,
+    /// The same for the learned matching network's model branch.
+    #[serde(default)]
+    pub learned_match: Option<crate::learned::MatchModelFeatures>,
 }
 
 impl PreparedModel {
@@ -176,6 +179,7 @@ impl PreparedModel {
             ppf_points,
             ppf,
             learned: None,
+            learned_match: None,
         }
     }
 

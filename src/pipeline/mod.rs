@@ -43,6 +43,8 @@ pub struct RegisterOptions {
     pub rounds: usize,
     /// Which focusing stage finds the centers.
     pub focus: FocusMethod,
+    /// Which matching stage registers the model to each proposal.
+    pub matching: MatchMethod,
 }
 
 /// What `auto` focusing means where the network is loaded: the stage with the better
@@ -50,7 +52,43 @@ pub struct RegisterOptions {
 /// shipped network's end-to-end MF is 91.5 against 92.8.
 pub const AUTO_FOCUS: FocusMethod = FocusMethod::Geometric;
 
-/// The focusing stage of a request. Matching is point-pair matching either way.
+/// A request's choice of stages: the `method` of both APIs and the CLI.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    Geometric,
+    /// Learned focusing, point-pair matching.
+    LearnedFocusing,
+    /// Point-pair focusing, learned matching.
+    LearnedMatching,
+    /// The full learned 3DFMNet.
+    LearnedFull,
+}
+
+impl Method {
+    pub fn stages(self) -> (FocusMethod, MatchMethod) {
+        match self {
+            Method::Geometric => (FocusMethod::Geometric, MatchMethod::Geometric),
+            Method::LearnedFocusing => (FocusMethod::Learned, MatchMethod::Geometric),
+            Method::LearnedMatching => (FocusMethod::Geometric, MatchMethod::Learned),
+            Method::LearnedFull => (FocusMethod::Learned, MatchMethod::Learned),
+        }
+    }
+}
+
+/// What `auto` matching means where the network is loaded (BENCHMARKS.md, "Learned matching").
+pub const AUTO_MATCH: MatchMethod = MatchMethod::Geometric;
+
+/// The matching stage of a request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MatchMethod {
+    /// Point-pair voting inside the proposal.
+    #[default]
+    Geometric,
+    /// The 3DFMNet dual-masking matching network (falls back to point pairs if it cannot run).
+    Learned,
+}
+
+/// The focusing stage of a request.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FocusMethod {
     /// Point-pair center voting: needs no network, works on any model at once.
@@ -69,6 +107,7 @@ impl Default for RegisterOptions {
             proposals: ProposalParams::default(),
             rounds: 2,
             focus: FocusMethod::Geometric,
+            matching: MatchMethod::Geometric,
         }
     }
 }
@@ -114,6 +153,8 @@ pub struct Pipeline {
     /// The learned focuser, when its network loaded; requests for it otherwise get `focuser`.
     pub learned_focuser: Option<Box<dyn Focuser>>,
     pub matcher: Box<dyn Matcher>,
+    /// The learned matcher, when its network loaded; requests for it otherwise get `matcher`.
+    pub learned_matcher: Option<Box<dyn Matcher>>,
 }
 
 /// One focusing work item: a (possibly reduced) scene and the model. Centers within
@@ -150,6 +191,7 @@ pub struct MatchJob {
     pub model: Arc<PreparedModel>,
     pub proposal: Proposal,
     pub min_confidence: f64,
+    pub method: MatchMethod,
 }
 
 /// Runs work items; the orchestration in [`register_staged`] does not care where.
@@ -183,14 +225,34 @@ impl Pipeline {
             focuser: Box::new(crate::focus::geometric::PpfFocuser::default()),
             learned_focuser: None,
             matcher: Box::new(crate::matching::geometric::PpfMatcher::default()),
+            learned_matcher: None,
         }
     }
 
     /// The geometric pipeline plus learned focusing with `net`.
     pub fn with_learned(net: Arc<crate::learned::FocusNetwork>) -> Self {
+        Self::with_networks(Some(net), None)
+    }
+
+    /// The geometric stages plus whichever learned stages have a network.
+    pub fn with_networks(
+        focus: Option<Arc<crate::learned::FocusNetwork>>,
+        matching: Option<Arc<crate::learned::MatchNetwork>>,
+    ) -> Self {
         Self {
-            learned_focuser: Some(Box::new(crate::learned::LearnedFocuser::new(net))),
+            learned_focuser: focus
+                .map(|n| Box::new(crate::learned::LearnedFocuser::new(n)) as Box<dyn Focuser>),
+            learned_matcher: matching
+                .map(|n| Box::new(crate::learned::LearnedMatcher::new(n)) as Box<dyn Matcher>),
             ..Self::geometric()
+        }
+    }
+
+    /// The matcher a method runs on.
+    pub fn matcher_for(&self, method: MatchMethod) -> &dyn Matcher {
+        match (method, &self.learned_matcher) {
+            (MatchMethod::Learned, Some(m)) => m.as_ref(),
+            _ => self.matcher.as_ref(),
         }
     }
 
@@ -255,7 +317,7 @@ impl Pipeline {
         let target =
             IcpTarget { points: &scene.fine.points, normals: &scene.fine.normals, index: &scene.fine.index };
         let vparams = VerifyParams::for_voxel(voxel);
-        let hyps = self.matcher.match_proposal(scene, &job.proposal, model);
+        let hyps = self.matcher_for(job.method).match_proposal(scene, &job.proposal, model);
         let match_ms = ms_since(t);
         let t = Instant::now();
         let found = hyps
@@ -340,6 +402,7 @@ pub async fn register_staged<R: StageRunner>(
                 model: Arc::clone(&model),
                 proposal,
                 min_confidence: opts.min_confidence,
+                method: opts.matching,
             })
             .collect();
         let outcomes = runner.match_proposals(jobs).await?;

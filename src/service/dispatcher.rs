@@ -18,8 +18,8 @@ use crate::cloud::Format;
 use crate::model::PreparedModel;
 use crate::pipeline::scene::SceneData;
 use crate::pipeline::{
-    FocusJob, FocusMethod, FocusOutput, MatchJob, MatchOutcome, ReduceJob, RegisterOptions, Registration,
-    StageRunner, register_staged,
+    FocusJob, FocusMethod, FocusOutput, MatchJob, MatchMethod, MatchOutcome, Method, ReduceJob,
+    RegisterOptions, Registration, StageRunner, register_staged,
 };
 
 /// What the health endpoints report.
@@ -39,8 +39,8 @@ pub struct RegisterCall {
     pub scene: SceneInput,
     pub max_instances: Option<usize>,
     pub min_confidence: Option<f64>,
-    /// Focusing stage; `None` is `auto`: the best measured one this server has.
-    pub method: Option<FocusMethod>,
+    /// Stages; `None` is `auto`: the best measured combination this server has.
+    pub method: Option<Method>,
     /// Absolute deadline; `None` uses the configured default.
     pub deadline: Option<Instant>,
 }
@@ -61,6 +61,8 @@ pub struct DispatchConfig {
     pub defaults: RegisterOptions,
     /// Whether the learned focusing network is loaded.
     pub learned: bool,
+    /// Whether the learned matching network is loaded.
+    pub learned_matching: bool,
 }
 
 pub struct Dispatcher {
@@ -73,17 +75,26 @@ pub struct Dispatcher {
 }
 
 impl Dispatcher {
-    /// The focusing stage a request runs: `learned` needs the network, `auto` takes the best
-    /// measured stage available.
-    fn focus_method(&self, requested: Option<FocusMethod>) -> Result<FocusMethod, ServiceError> {
-        match requested {
-            Some(FocusMethod::Learned) if !self.config.learned => Err(ServiceError::Unavailable(
-                "learned focusing is not loaded on this server (see its start-up log); use method geometric or auto"
-                    .into(),
+    /// The stages a request runs: a learned stage needs its network, `auto` takes the best
+    /// measured stages available.
+    fn stages(&self, requested: Option<Method>) -> Result<(FocusMethod, MatchMethod), ServiceError> {
+        let missing = |what: &str| {
+            ServiceError::Unavailable(format!(
+                "learned {what} is not loaded on this server (see its start-up log); use method geometric or auto"
+            ))
+        };
+        match requested.map(Method::stages) {
+            Some((FocusMethod::Learned, _)) if !self.config.learned => Err(missing("focusing")),
+            Some((_, MatchMethod::Learned)) if !self.config.learned_matching => Err(missing("matching")),
+            Some(stages) => Ok(stages),
+            None => Ok((
+                if self.config.learned { crate::pipeline::AUTO_FOCUS } else { FocusMethod::Geometric },
+                if self.config.learned_matching {
+                    crate::pipeline::AUTO_MATCH
+                } else {
+                    MatchMethod::Geometric
+                },
             )),
-            Some(m) => Ok(m),
-            None if self.config.learned => Ok(crate::pipeline::AUTO_FOCUS),
-            None => Ok(FocusMethod::Geometric),
         }
     }
 
@@ -151,9 +162,10 @@ impl Dispatcher {
                 .filter(|&n| n > 0)
                 .unwrap_or(self.config.defaults.max_instances),
             min_confidence: call.min_confidence.unwrap_or(self.config.defaults.min_confidence),
-            focus: self.focus_method(call.method)?,
             ..self.config.defaults
         };
+        let (focus, matching) = self.stages(call.method)?;
+        let opts = RegisterOptions { focus, matching, ..opts };
         if !(0.0..=1.0).contains(&opts.min_confidence) {
             return Err(ServiceError::InvalidArgument(format!(
                 "min_confidence must be in [0, 1], got {}",
@@ -448,6 +460,7 @@ mod tests {
             default_timeout: Duration::from_secs(30),
             defaults: RegisterOptions::default(),
             learned: false,
+            learned_matching: false,
         };
         let dispatcher = Dispatcher::new(Arc::new(registry), scheduler, config);
         let mut stl = Vec::new();

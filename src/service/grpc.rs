@@ -2,7 +2,7 @@
 //! between protobuf messages and internal types. Health and reflection are wired in
 //! [`super::server`].
 
-use crate::pipeline::FocusMethod;
+use crate::pipeline::Method;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -198,14 +198,16 @@ fn observe<T>(rpc: &'static str, t0: Instant, r: Result<T, ServiceError>) -> Res
     r.map_err(Status::from)
 }
 
-type CallOptions = (Option<usize>, Option<f64>, Option<FocusMethod>);
+type CallOptions = (Option<usize>, Option<f64>, Option<Method>);
 
 fn options(o: Option<proto::RegisterOptions>) -> Result<CallOptions, ServiceError> {
     let o = o.unwrap_or_default();
     let method = match proto::Method::try_from(o.method) {
         Ok(proto::Method::Unspecified | proto::Method::Auto) => None,
-        Ok(proto::Method::Geometric) => Some(FocusMethod::Geometric),
-        Ok(proto::Method::Learned) => Some(FocusMethod::Learned),
+        Ok(proto::Method::Geometric) => Some(Method::Geometric),
+        Ok(proto::Method::Learned) => Some(Method::LearnedFocusing),
+        Ok(proto::Method::LearnedMatching) => Some(Method::LearnedMatching),
+        Ok(proto::Method::LearnedFull) => Some(Method::LearnedFull),
         Err(_) => return Err(ServiceError::InvalidArgument(format!("unknown method {}", o.method))),
     };
     let max = (o.max_instances > 0).then_some(o.max_instances as usize);

@@ -23,6 +23,7 @@ use super::registry::ModelView;
 use super::scene_input::SceneInput;
 use crate::cloud::Format;
 use crate::geometry::transform::pose_to_row_major;
+use crate::pipeline::Method as StageMethod;
 
 /// Shared state of the handlers.
 #[derive(Clone)]
@@ -269,11 +270,13 @@ async fn register(
         };
         let method = match q.method.as_deref() {
             None | Some("auto") => None,
-            Some("geometric") => Some(crate::pipeline::FocusMethod::Geometric),
-            Some("learned") => Some(crate::pipeline::FocusMethod::Learned),
+            Some("geometric") => Some(StageMethod::Geometric),
+            Some("learned") => Some(StageMethod::LearnedFocusing),
+            Some("learned-matching") => Some(StageMethod::LearnedMatching),
+            Some("learned-full") => Some(StageMethod::LearnedFull),
             Some(other) => {
                 return Err(ServiceError::InvalidArgument(format!(
-                    "method '{other}': use geometric, learned or auto"
+                    "method '{other}': use geometric, learned, learned-matching, learned-full or auto"
                 )));
             }
         };

@@ -102,6 +102,7 @@ pub struct Registry {
     /// Set once at start-up when the focusing network loaded: its model branch is part of
     /// every model's precomputed features.
     focus_net: std::sync::OnceLock<Arc<crate::learned::FocusNetwork>>,
+    match_net: std::sync::OnceLock<Arc<crate::learned::MatchNetwork>>,
 }
 
 /// Model ids: 1-64 characters of `A-Z a-z 0-9 . _ -`, not starting with `.` or `-`; ids are
@@ -143,6 +144,7 @@ impl Registry {
             limits,
             params,
             focus_net: Default::default(),
+            match_net: Default::default(),
         };
         let mut tasks = Vec::new();
         for stored in reg.store.list().map_err(store_err)? {
@@ -284,6 +286,11 @@ impl Registry {
         let _ = self.focus_net.set(net);
     }
 
+    /// The same for the matching network's model branch.
+    pub fn set_match_network(&self, net: Arc<crate::learned::MatchNetwork>) {
+        let _ = self.match_net.set(net);
+    }
+
     /// Computes a task's features (CPU heavy: call from a blocking thread), stores them and
     /// swaps the version in; on failure the version is marked failed and the served one stays.
     pub fn complete(&self, task: PrepareTask) {
@@ -306,6 +313,11 @@ impl Registry {
                 if let Err(e) = crate::learned::focuser::attach_model_features(&mut model, net) {
                     tracing::warn!(id = %meta.id, error = %e, "model branch of the focusing network failed");
                 }
+            }
+            if let Some(net) = self.match_net.get()
+                && let Err(e) = crate::learned::matcher::attach_match_features(&mut model, net)
+            {
+                tracing::warn!(id = %meta.id, error = %e, "model branch of the matching network failed");
             }
             self.store.put_features(&meta.id, meta.version, &encode(&model)).map_err(|e| e.to_string())?;
             Ok(model)

@@ -103,20 +103,35 @@ pub async fn serve(
             },
         );
     }
-    let net_dir = cfg.models_dir.join("focus");
-    let pipeline = match crate::learned::FocusNetwork::load(&net_dir, cfg.workers(), 1) {
+    let focus_dir = cfg.models_dir.join("focus");
+    let focus_net = match crate::learned::FocusNetwork::load(&focus_dir, cfg.workers(), 1) {
         Ok(net) => {
             let net = Arc::new(net);
-            tracing::info!(network = %net.id, dir = %net_dir.display(), "learned focusing loaded");
+            tracing::info!(network = %net.id, dir = %focus_dir.display(), "learned focusing loaded");
             registry.set_focus_network(Arc::clone(&net));
-            Pipeline::with_learned(net)
+            Some(net)
         }
         Err(e) => {
-            tracing::warn!(error = %e, "learned focusing unavailable; serving the geometric pipeline only");
-            Pipeline::geometric()
+            tracing::warn!(error = %e, "learned focusing unavailable; serving geometric focusing only");
+            None
         }
     };
+    let match_dir = cfg.models_dir.join("match");
+    let match_net = match crate::learned::MatchNetwork::load(&match_dir, cfg.workers(), 1) {
+        Ok(net) => {
+            let net = Arc::new(net);
+            tracing::info!(network = %net.id, dir = %match_dir.display(), "learned matching loaded");
+            registry.set_match_network(Arc::clone(&net));
+            Some(net)
+        }
+        Err(e) => {
+            tracing::warn!(error = %e, "learned matching unavailable; serving geometric matching only");
+            None
+        }
+    };
+    let pipeline = Pipeline::with_networks(focus_net, match_net);
     let learned_loaded = pipeline.learned_focuser.is_some();
+    let learned_matching = pipeline.learned_matcher.is_some();
     for task in tasks {
         let r = Arc::clone(&registry);
         tokio::task::spawn_blocking(move || {
@@ -133,6 +148,7 @@ pub async fn serve(
             default_timeout: cfg.default_timeout(),
             defaults: RegisterOptions::default(),
             learned: learned_loaded,
+            learned_matching,
         },
     ));
 

@@ -1,0 +1,207 @@
+//! The matching network in ONNX Runtime: the model branch (the KPConv encoder of the CAD
+//! model, once per upload, stored with the model as [`MatchModelFeatures`]) and the proposal
+//! branch (per proposal: crop encoder, self- and two-way cross-attention, both mask heads and
+//! the features of coarse and point matching), then [`super::match_post`] in Rust.
+
+use std::path::Path;
+
+use ort::session::{Session, SessionInputValue};
+use serde::{Deserialize, Serialize};
+
+use super::config::FocusNetConfig;
+use super::match_inputs::MatchSide;
+use super::match_post::{MatchOutputs, MatchPostParams};
+use super::runtime::{LearnedError, SessionPool, branch_values, extract, flat_points, view};
+
+/// `models/match/config.json`: the input pre-processing (the focusing network's settings
+/// format) and the post-processing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MatchNetConfig {
+    #[serde(flatten)]
+    pub inputs: FocusNetConfig,
+    pub matching: MatchPostParams,
+    /// Width of the point-matching features (the superpoint features are `inputs.d_model`).
+    pub c_fine: usize,
+}
+
+/// What the model branch computes once per CAD model, with the model-side inputs the
+/// proposal branch and the post-processing read (so nothing is rebuilt per proposal).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MatchModelFeatures {
+    pub network: String,
+    /// `m2 x d_model` encoder features of the model's superpoints.
+    pub nodes: Vec<f32>,
+    /// `m1 x c_fine` level-1 features.
+    pub fine: Vec<f32>,
+    /// Level-1 and level-2 points (diameters, CAD frame), flat `x y z`.
+    pub points_1: Vec<f32>,
+    pub points_2: Vec<f32>,
+    pub knn: Vec<i64>,
+    pub dist: Vec<f32>,
+    pub angle: Vec<f32>,
+    pub geodesic: Vec<f32>,
+    pub k: usize,
+    pub angle_k: usize,
+    pub up_1: Vec<i64>,
+}
+
+impl MatchModelFeatures {
+    pub fn num_nodes(&self) -> usize {
+        self.points_2.len() / 3
+    }
+
+    pub fn num_fine(&self) -> usize {
+        self.points_1.len() / 3
+    }
+}
+
+/// The shipped matching network: both graphs and their settings.
+pub struct MatchNetwork {
+    pub config: MatchNetConfig,
+    /// Content hash of the weights, stored with the model features they produce.
+    pub id: String,
+    model_branch: SessionPool,
+    proposal_branch: SessionPool,
+}
+
+/// An output: shape and values.
+type Tensor = (Vec<usize>, Vec<f32>);
+
+fn run_named(
+    s: &mut Session,
+    mut values: Vec<(&'static str, SessionInputValue<'_>)>,
+    outputs: &[&str],
+) -> Result<Vec<Tensor>, LearnedError> {
+    // The exporter drops inputs a graph does not read; feed only those it declares.
+    values.retain(|(name, _)| s.inputs().iter().any(|i| i.name() == *name));
+    let out = s.run(values).map_err(|e| LearnedError::Inference(e.to_string()))?;
+    outputs.iter().map(|name| extract(&out, name)).collect()
+}
+
+impl MatchNetwork {
+    /// Loads `dir/{config.json, match_model_branch.onnx, match_proposal_branch.onnx}`.
+    pub fn load(dir: &Path, sessions: usize, threads: usize) -> Result<Self, LearnedError> {
+        let cfg_path = dir.join("config.json");
+        let weights =
+            |path: &Path, reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
+        let text = std::fs::read(&cfg_path).map_err(|e| weights(&cfg_path, e.to_string()))?;
+        let config: MatchNetConfig =
+            serde_json::from_slice(&text).map_err(|e| weights(&cfg_path, e.to_string()))?;
+        config.inputs.validate().map_err(|e| weights(&cfg_path, e))?;
+        let model_path = dir.join("match_model_branch.onnx");
+        let proposal_path = dir.join("match_proposal_branch.onnx");
+        let mut hash = crc32fast::Hasher::new();
+        for p in [&cfg_path, &model_path, &proposal_path] {
+            hash.update(&std::fs::read(p).map_err(|e| weights(p, e.to_string()))?);
+        }
+        Ok(Self {
+            config,
+            id: format!("matchnet-{:08x}", hash.finalize()),
+            model_branch: SessionPool::load(&model_path, sessions, threads)?,
+            proposal_branch: SessionPool::load(&proposal_path, sessions, threads)?,
+        })
+    }
+
+    /// Runs the model branch on a model side (see [`MatchSide::build`]).
+    pub fn model_features(&self, side: &MatchSide) -> Result<MatchModelFeatures, LearnedError> {
+        let inp = &side.inputs;
+        let points = flat_points(inp);
+        let values = branch_values(inp, &points)?;
+        let mut out = self.model_branch.with(|s| run_named(s, values, &["model_nodes", "model_fine"]))?;
+        let (fine, nodes) = (out.pop().expect("two outputs").1, out.pop().expect("two outputs").1);
+        let (m1, m2) = (inp.levels[1].len(), inp.nodes().len());
+        if nodes.len() != m2 * self.config.inputs.d_model || fine.len() != m1 * self.config.c_fine {
+            return Err(LearnedError::Inference(format!(
+                "model branch gave {} / {} values for {m2} nodes and {m1} points",
+                nodes.len(),
+                fine.len()
+            )));
+        }
+        let g = &inp.graph;
+        Ok(MatchModelFeatures {
+            network: self.id.clone(),
+            nodes,
+            fine,
+            points_1: points[1].clone(),
+            points_2: points[2].clone(),
+            knn: g.knn.clone(),
+            dist: g.dist.clone(),
+            angle: g.angle.clone(),
+            geodesic: g
+                .geodesic
+                .clone()
+                .ok_or_else(|| LearnedError::Inference("model side needs geodesic distances".into()))?,
+            k: g.k,
+            angle_k: g.angle_k,
+            up_1: side.up_1.clone(),
+        })
+    }
+
+    /// Runs the proposal branch of one crop against stored model features.
+    pub fn proposal_outputs(
+        &self,
+        crop: &MatchSide,
+        model: &MatchModelFeatures,
+    ) -> Result<MatchOutputs, LearnedError> {
+        if model.network != self.id {
+            return Err(LearnedError::StaleFeatures {
+                found: model.network.clone(),
+                expected: self.id.clone(),
+            });
+        }
+        let inp = &crop.inputs;
+        let (n1, n2) = (inp.levels[1].len(), inp.nodes().len());
+        let (m1, m2) = (model.num_fine(), model.num_nodes());
+        let g = &inp.graph;
+        let geodesic = g
+            .geodesic
+            .as_deref()
+            .ok_or_else(|| LearnedError::Inference("crop inputs need geodesic distances".into()))?;
+        let points = flat_points(inp);
+        let mut values = branch_values(inp, &points)?;
+        let (d, c, k) = (self.config.inputs.d_model, self.config.c_fine, model.k);
+        values.push(("geodesic", view(&[n2, g.k], geodesic)?));
+        values.push(("crop_up_1", view(&[n1], &crop.up_1)?));
+        values.push(("model_points_2", view(&[m2, 3], &model.points_2)?));
+        values.push(("model_knn", view(&[m2, k], &model.knn)?));
+        values.push(("model_dist", view(&[m2, k], &model.dist)?));
+        values.push(("model_angle", view(&[m2, k, model.angle_k], &model.angle)?));
+        values.push(("model_geodesic", view(&[m2, k], &model.geodesic)?));
+        values.push(("model_up_1", view(&[m1], &model.up_1)?));
+        values.push(("model_nodes", view(&[m2, d], &model.nodes)?));
+        values.push(("model_fine", view(&[m1, c], &model.fine)?));
+        const OUTPUTS: [&str; 6] = [
+            "inst_logit",
+            "overlap_logit",
+            "crop_node_feat",
+            "model_node_feat",
+            "crop_fine_feat",
+            "model_fine_feat",
+        ];
+        let out = self.proposal_branch.with(|s| run_named(s, values, &OUTPUTS))?;
+        let mut it = out.into_iter().map(|(_, data)| data);
+        let mut next = || it.next().expect("six outputs");
+        let o = MatchOutputs {
+            inst_logit: next(),
+            overlap_logit: next(),
+            crop_node_feat: next(),
+            model_node_feat: next(),
+            crop_fine_feat: next(),
+            model_fine_feat: next(),
+        };
+        let sizes = [
+            (o.inst_logit.len(), n2),
+            (o.overlap_logit.len(), m2),
+            (o.crop_node_feat.len(), n2 * d),
+            (o.model_node_feat.len(), m2 * d),
+            (o.crop_fine_feat.len(), n1 * c),
+            (o.model_fine_feat.len(), m1 * c),
+        ];
+        if let Some((got, want)) = sizes.iter().find(|(g, w)| g != w) {
+            return Err(LearnedError::Inference(format!(
+                "proposal branch output of {got} values, expected {want}"
+            )));
+        }
+        Ok(o)
+    }
+}

@@ -1,0 +1,144 @@
+//! Learned matching: the dual-masking network registers the model to each proposal; its
+//! hypotheses then go through the same ICP refinement, verification and duplicate suppression
+//! as the geometric matcher's, so confidences mean the same whichever matched.
+
+use std::borrow::Cow;
+use std::sync::Arc;
+
+use nalgebra::{Point3, Translation3};
+
+use super::focuser::to_diameters;
+use super::match_inputs::{MatchSide, crop_frame};
+use super::match_post::{MatchResult, Side, postprocess};
+use super::match_runtime::{MatchModelFeatures, MatchNetwork};
+use super::runtime::LearnedError;
+use crate::focus::proposal::Proposal;
+use crate::geometry::Pose;
+use crate::matching::geometric::PpfMatcher;
+use crate::matching::{Hypothesis, Matcher};
+use crate::model::PreparedModel;
+use crate::pipeline::scene::SceneData;
+
+/// The model side of the matching network for a prepared model (its surface samples).
+pub fn match_model_side(model: &PreparedModel, net: &MatchNetwork) -> Option<MatchSide> {
+    MatchSide::build(&to_diameters(&model.samples.points, model.diameter), &net.config.inputs)
+}
+
+/// Computes and attaches the model branch, as the registry does once per upload.
+pub fn attach_match_features(model: &mut PreparedModel, net: &MatchNetwork) -> Result<(), LearnedError> {
+    let side = match_model_side(model, net)
+        .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
+    model.learned_match = Some(net.model_features(&side)?);
+    Ok(())
+}
+
+/// A pose of the network's frames (model diameters -> crop diameters around `center`) in
+/// metres: x_cam = d (R x_m / d + t) + c = R x_m + (d t + c).
+pub fn to_metres(pose: &Pose, center: &Point3<f64>, diameter: f64) -> Pose {
+    let t = pose.translation.vector * diameter + center.coords;
+    Pose::from_parts(Translation3::from(t), pose.rotation)
+}
+
+/// The matching network, falling back to point-pair matching when it cannot run.
+pub struct LearnedMatcher {
+    pub net: Arc<MatchNetwork>,
+    pub fallback: PpfMatcher,
+}
+
+impl LearnedMatcher {
+    pub fn new(net: Arc<MatchNetwork>) -> Self {
+        Self { net, fallback: PpfMatcher::default() }
+    }
+
+    /// The network's result for one proposal in its own frames, and the crop center.
+    pub fn try_match_raw(
+        &self,
+        scene: &SceneData,
+        proposal: &Proposal,
+        model: &PreparedModel,
+    ) -> Result<Option<MatchResult>, LearnedError> {
+        let cfg = &self.net.config;
+        let features: Cow<MatchModelFeatures> = match &model.learned_match {
+            Some(f) if f.network == self.net.id => Cow::Borrowed(f),
+            _ => {
+                let side = match_model_side(model, &self.net)
+                    .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
+                Cow::Owned(self.net.model_features(&side)?)
+            }
+        };
+        let pts: Vec<Point3<f32>> = proposal.fine.iter().map(|&i| scene.fine.points[i]).collect();
+        let crop = crop_frame(&pts, &proposal.center.position, model.diameter);
+        let Some(side) = MatchSide::build(&crop, &cfg.inputs) else { return Ok(None) };
+        let out = self.net.proposal_outputs(&side, &features)?;
+        let model_points: Vec<Point3<f32>> =
+            features.points_1.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+        Ok(Some(postprocess(
+            &out,
+            &Side { points_1: side.level(1), up_1: &side.up_1 },
+            &Side { points_1: &model_points, up_1: &features.up_1 },
+            cfg.inputs.d_model,
+            cfg.c_fine,
+            &cfg.matching,
+        )))
+    }
+
+    /// Hypotheses in metres (model -> camera), best first.
+    pub fn try_match(
+        &self,
+        scene: &SceneData,
+        proposal: &Proposal,
+        model: &PreparedModel,
+    ) -> Result<Vec<Hypothesis>, LearnedError> {
+        let Some(r) = self.try_match_raw(scene, proposal, model)? else { return Ok(Vec::new()) };
+        let n = r.hypotheses.len();
+        Ok(r.hypotheses
+            .iter()
+            .enumerate()
+            .map(|(k, h)| Hypothesis {
+                pose: to_metres(h, &proposal.center.position, model.diameter),
+                // Ranked by the post-processing; the verification scores them afterwards.
+                score: (r.inliers as f64) * (n - k) as f64 / n as f64,
+            })
+            .collect())
+    }
+}
+
+impl Matcher for LearnedMatcher {
+    fn name(&self) -> &'static str {
+        "learned"
+    }
+
+    fn match_proposal(
+        &self,
+        scene: &SceneData,
+        proposal: &Proposal,
+        model: &PreparedModel,
+    ) -> Vec<Hypothesis> {
+        match self.try_match(scene, proposal, model) {
+            Ok(h) => h,
+            Err(e) => {
+                tracing::warn!(error = %e, "learned matching failed; point-pair matching instead");
+                self.fallback.match_proposal(scene, proposal, model)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{UnitQuaternion, Vector3};
+
+    #[test]
+    fn metres_pose_maps_like_the_crop_frame() {
+        let (c, d) = (Point3::new(0.1, -0.2, 0.9), 0.04);
+        let pose = Pose::from_parts(
+            Translation3::new(0.3, 0.1, -0.2),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 0.3),
+        );
+        let xm = Point3::new(0.01, 0.02, -0.005);
+        let crop = pose * (xm / d);
+        let want = crop * d + c.coords;
+        assert!((to_metres(&pose, &c, d) * xm - want).norm() < 1e-12);
+    }
+}
