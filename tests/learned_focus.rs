@@ -12,14 +12,17 @@ use std::path::{Path, PathBuf};
 use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
 use focusreg::learned::dataset::read_inputs;
 use focusreg::learned::focuser::{centers_from, model_inputs, to_diameters};
-use focusreg::learned::inputs::{NetInputs, build};
+use focusreg::learned::inputs::build;
 use focusreg::learned::npy::Array;
 use focusreg::learned::runtime::{ModelFeatures, SceneOutputs};
 use focusreg::learned::{FocusNetConfig, FocusNetwork, LearnedError};
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::scene::prepare_scene;
 
-fn golden() -> PathBuf {
+mod golden;
+use golden::{assert_same_inputs, max_abs_diff};
+
+fn golden_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/focus_golden")
 }
 
@@ -29,33 +32,7 @@ fn network() -> FocusNetwork {
 }
 
 fn f32s(name: &str) -> Array<f32> {
-    Array::<f32>::read(&golden().join(name)).unwrap()
-}
-
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
-}
-
-fn assert_same_inputs(a: &NetInputs, b: &NetInputs) {
-    assert_eq!(a.levels.len(), b.levels.len());
-    for (x, y) in a.levels.iter().zip(&b.levels) {
-        assert_eq!(x.len(), y.len(), "level sizes");
-        let d = x.points.iter().zip(&y.points).map(|(p, q)| (p - q).norm()).fold(0.0, f32::max);
-        assert!(d < 1e-5, "level points differ by {d}");
-        assert_eq!(x.neighbors, y.neighbors);
-    }
-    for (x, y) in a.pools.iter().zip(&b.pools) {
-        assert_eq!(x.indices, y.indices);
-    }
-    assert_eq!(a.graph.knn, b.graph.knn);
-    assert!(max_abs_diff(&a.graph.dist, &b.graph.dist) < 1e-5);
-    assert!(max_abs_diff(&a.graph.angle, &b.graph.angle) < 1e-4);
-    match (&a.graph.geodesic, &b.graph.geodesic) {
-        (Some(x), Some(y)) => assert!(max_abs_diff(x, y) < 1e-5),
-        (None, None) => {}
-        _ => panic!("geodesic present on one side only"),
-    }
+    golden::f32s(&golden_dir(), name)
 }
 
 #[test]
@@ -63,20 +40,23 @@ fn preprocessing_reproduces_the_golden_inputs() {
     let cfg = network().config;
     assert_eq!(cfg, FocusNetConfig::default(), "shipped config.json and the built-in defaults differ");
     let read = ReadOptions::default();
-    let mesh = read_mesh(&golden().join("model.stl"), &read).unwrap();
+    let mesh = read_mesh(&golden_dir().join("model.stl"), &read).unwrap();
     let model = PreparedModel::prepare(&mesh, &PrepareParams::default()).unwrap();
-    let scan = read_cloud(&golden().join("scene.ply"), &read).unwrap();
+    let scan = read_cloud(&golden_dir().join("scene.ply"), &read).unwrap();
     let scene = prepare_scene(&scan, &model, true).unwrap();
     let scene_inputs = build(&to_diameters(&scene.fine.points, model.diameter), &cfg, true).unwrap();
-    assert_same_inputs(&scene_inputs, &read_inputs(&golden(), "scene", 3).unwrap());
-    assert_same_inputs(&model_inputs(&model, &cfg).unwrap(), &read_inputs(&golden(), "model", 3).unwrap());
+    assert_same_inputs(&scene_inputs, &read_inputs(&golden_dir(), "scene", 3).unwrap());
+    assert_same_inputs(
+        &model_inputs(&model, &cfg).unwrap(),
+        &read_inputs(&golden_dir(), "model", 3).unwrap(),
+    );
 }
 
 #[test]
 fn onnx_outputs_and_centers_match_pytorch() {
     let net = network();
-    let model_in = read_inputs(&golden(), "model", 3).unwrap();
-    let scene_in = read_inputs(&golden(), "scene", 3).unwrap();
+    let model_in = read_inputs(&golden_dir(), "model", 3).unwrap();
+    let scene_in = read_inputs(&golden_dir(), "scene", 3).unwrap();
     let features = net.model_features(&model_in).unwrap();
     let want = f32s("out_model_layers.npy");
     assert_eq!(features.shape.to_vec(), want.shape);
@@ -109,7 +89,7 @@ fn onnx_outputs_and_centers_match_pytorch() {
 #[test]
 fn stale_features_and_bad_weights_are_clear_errors() {
     let net = network();
-    let scene_in = read_inputs(&golden(), "scene", 3).unwrap();
+    let scene_in = read_inputs(&golden_dir(), "scene", 3).unwrap();
     let stale =
         ModelFeatures { network: "focusnet-00000000".into(), shape: [3, 1, 64], data: vec![0.0; 64 * 3] };
     assert!(matches!(net.scene_outputs(&scene_in, &stale), Err(LearnedError::StaleFeatures { .. })));

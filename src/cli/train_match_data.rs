@@ -27,6 +27,7 @@ use focusreg::learned::dataset::{write_match_side, write_match_targets};
 use focusreg::learned::focuser::to_diameters;
 use focusreg::learned::match_inputs::{MatchSide, crop_frame};
 use focusreg::learned::match_targets::match_targets;
+use focusreg::learned::npy::Array;
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::scene::prepare_scene;
 
@@ -123,6 +124,9 @@ pub fn run(args: Args) -> Result<()> {
                 let dir = args.out.join(format!("{prefix}__{k}"));
                 std::fs::create_dir_all(&dir)?;
                 write_match_side(&dir, "crop", &side)?;
+                // The cloud the crop's inputs were built from: the parity test rebuilds them.
+                Array::new(vec![crop.len(), 3], crop.iter().flat_map(|p| [p.x, p.y, p.z]).collect())
+                    .write(&dir.join("crop_source.npy"))?;
                 write_match_side(&dir, "model", model_side)?;
                 write_match_targets(&dir, &targets)?;
                 std::fs::write(
