@@ -6,6 +6,7 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::Context;
@@ -14,9 +15,11 @@ use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
 use focusreg::dataset::BenchSet;
 use focusreg::eval::centers::{CenterScore, score_centers, summarise};
 use focusreg::eval::{EvalOptions, PredictionFile, evaluate_set};
+use focusreg::focus::{Center, Focuser};
 use focusreg::geometry::transform::pose_from_row_major;
 use focusreg::model::{PrepareParams, PreparedModel};
-use focusreg::pipeline::RegisterOptions;
+use focusreg::pipeline::scene::SceneData;
+use focusreg::pipeline::{FocusMethod, RegisterOptions};
 use nalgebra::Point3;
 
 #[derive(ClapArgs, Debug)]
@@ -36,6 +39,11 @@ pub struct Args {
     /// Keep every K-th scene point (1 = all): for measuring how time grows with scene size.
     #[arg(long, default_value_t = 1)]
     subsample: usize,
+    /// Oracle focusing: the ground-truth centers of the visible instances replace the focusing
+    /// stage (the paper's "3DFMNet*" upper bound of the matching stage). Reads the ground
+    /// truth before registering, so it is for measurement only.
+    #[arg(long)]
+    gt_centers: bool,
     /// Also write the summary (times, scores) as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -57,9 +65,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let set = BenchSet::open(&args.set)?;
     std::fs::create_dir_all(&args.pred_out)
         .with_context(|| format!("creating {}", args.pred_out.display()))?;
-    let loaded = args.opts.pipeline()?;
+    let mut loaded = args.opts.pipeline()?;
+    let oracle = OracleCenters::default();
+    let mut options =
+        RegisterOptions { focus: loaded.focus, matching: loaded.matching, ..args.opts.options() };
+    if args.gt_centers {
+        loaded.pipeline.focuser = Box::new(oracle.clone());
+        options.focus = FocusMethod::Geometric; // the slot the oracle took
+        options.rounds = 1; // every center is known: nothing is left for a second round
+    }
     let pipeline = &loaded.pipeline;
-    let options = RegisterOptions { focus: loaded.focus, matching: loaded.matching, ..args.opts.options() };
     let read = ReadOptions::default();
     let mut models: BTreeMap<String, PreparedModel> = BTreeMap::new();
     let mut per_object_count: BTreeMap<String, usize> = BTreeMap::new();
@@ -86,6 +101,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             models.insert(object.to_string(), m);
         }
         let model = &models[object];
+        if args.gt_centers {
+            let centers = gt
+                .instances
+                .iter()
+                .filter(|i| i.visib_fract >= EvalOptions::default().min_visib)
+                .map(|i| Ok(Center { position: pose_from_row_major(&i.pose)? * model.center, score: 1.0 }))
+                .collect::<Result<Vec<_>, focusreg::geometry::transform::PoseError>>()?;
+            *oracle.0.lock().expect("oracle lock") = centers;
+        }
         let t = Instant::now();
         let mut scan =
             read_cloud(&entry.cloud_path(), &read).with_context(|| format!("reading {}", entry.name))?;
@@ -196,4 +220,18 @@ fn center_scores(
             Ok(score_centers(&r.centers, &truth, 0.1 * model.radius))
         })
         .collect()
+}
+
+/// The ground-truth centers of the scene being registered (`--gt-centers`).
+#[derive(Default, Clone)]
+struct OracleCenters(Arc<Mutex<Vec<Center>>>);
+
+impl Focuser for OracleCenters {
+    fn name(&self) -> &'static str {
+        "ground truth"
+    }
+
+    fn focus(&self, _scene: &SceneData, _model: &PreparedModel) -> Vec<Center> {
+        self.0.lock().expect("oracle lock").clone()
+    }
 }

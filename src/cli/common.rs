@@ -24,6 +24,17 @@ pub enum Method {
     Auto,
 }
 
+/// The masks learned matching applies.
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Masks {
+    Both,
+    /// Instance mask only (every model node kept).
+    Instance,
+    /// Overlap mask only (every crop node kept).
+    Overlap,
+    None,
+}
+
 /// What `auto` runs when the networks are available: the combination with the best dev-set MF.
 pub const AUTO_FOCUS: FocusMethod = focusreg::pipeline::AUTO_FOCUS;
 pub const AUTO_MATCH: MatchMethod = focusreg::pipeline::AUTO_MATCH;
@@ -48,6 +59,10 @@ pub struct RegisterArgs {
     /// Proposal ball radius in model radii.
     #[arg(long, default_value_t = ProposalParams::default().radius_factor)]
     pub proposal_radius: f64,
+    /// Learned matching only: which of its two masks select superpoints (the paper's
+    /// dual-masking ablation; `none` matches against every node of crop and model).
+    #[arg(long, value_enum, default_value_t = Masks::Both)]
+    pub match_masks: Masks,
     /// Folder of the shipped networks (`focus/` and `match/` inside it).
     #[arg(long, env = "FOCUSREG_MODELS_DIR", default_value = "models")]
     pub models_dir: PathBuf,
@@ -113,8 +128,13 @@ impl RegisterArgs {
         let focus_net = load_net(want_focus, auto, self.models_dir.join("focus"), "focusing", |d| {
             FocusNetwork::load(d, sessions, 1)
         })?;
+        let masks = self.match_masks;
         let match_net = load_net(want_match, auto, self.models_dir.join("match"), "matching", |d| {
-            MatchNetwork::load(d, sessions, 1)
+            let mut net = MatchNetwork::load(d, sessions, 1)?;
+            let m = &mut net.config.matching;
+            m.use_instance_mask = matches!(masks, Masks::Both | Masks::Instance);
+            m.use_overlap_mask = matches!(masks, Masks::Both | Masks::Overlap);
+            Ok(net)
         })?;
         Ok(Loaded {
             pipeline: Pipeline::with_networks(focus_net.clone(), match_net.clone()),

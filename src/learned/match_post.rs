@@ -28,6 +28,15 @@ pub struct MatchPostParams {
     pub acceptance: f64,
     pub refine_iters: usize,
     pub num_hypotheses: usize,
+    /// The dual-masking ablation switches: a disabled mask keeps every node of its side.
+    #[serde(default = "enabled")]
+    pub use_instance_mask: bool,
+    #[serde(default = "enabled")]
+    pub use_overlap_mask: bool,
+}
+
+fn enabled() -> bool {
+    true
 }
 
 /// The network's outputs for one proposal (row-major feature matrices).
@@ -193,8 +202,9 @@ pub fn postprocess(
     c_fine: usize,
     p: &MatchPostParams,
 ) -> MatchResult {
-    let ci = keep_nodes(&out.inst_logit, p.mask_logit, p.min_nodes);
-    let mj = keep_nodes(&out.overlap_logit, p.mask_logit, p.min_nodes);
+    let threshold = |on: bool| if on { p.mask_logit } else { f32::NEG_INFINITY };
+    let ci = keep_nodes(&out.inst_logit, threshold(p.use_instance_mask), p.min_nodes);
+    let mj = keep_nodes(&out.overlap_logit, threshold(p.use_overlap_mask), p.min_nodes);
     let pairs = coarse_pairs(&out.crop_node_feat, &out.model_node_feat, d_model, &ci, &mj, p.num_corr);
     let mut corr = Vec::new();
     let mut owner = Vec::new();
@@ -294,6 +304,8 @@ mod tests {
             acceptance: 0.05,
             refine_iters: 5,
             num_hypotheses: 3,
+            use_instance_mask: true,
+            use_overlap_mask: true,
         };
         let f: Vec<Vec<f32>> =
             (0..5).map(|i| (0..8).map(|c| if c == i { 4.0 } else { 0.0 }).collect()).collect();
