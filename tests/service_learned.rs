@@ -68,7 +68,7 @@ fn learned_matching_and_the_full_method_are_served_and_refused_clearly_without_t
     upload_ready(server.http, "nut", &set.model_bytes());
     let body = set.scene_file(scene);
     let path = |m: &str| format!("/v1/models/nut/register?method={m}");
-    for m in ["learned-matching", "learned-full"] {
+    for m in ["learned-matching", "learned-full", "masked", "learned-masked"] {
         let r = http_request(server.http, "POST", &path(m), &[], &body).unwrap();
         assert_eq!(r.status, 200, "{m}: {}", r.text());
         let instances = r.json()["instances"].as_array().unwrap().clone();
@@ -104,7 +104,7 @@ fn learned_matching_and_the_full_method_are_served_and_refused_clearly_without_t
     }
     let server = Server::start_ready(&tmp.path().join("data2"), &["--models-dir", models.to_str().unwrap()]);
     upload_ready(server.http, "nut", &set.model_bytes());
-    for m in ["learned-matching", "learned-full"] {
+    for m in ["learned-matching", "learned-full", "masked", "learned-masked"] {
         let r = http_request(server.http, "POST", &path(m), &[], &body).unwrap();
         assert_eq!(r.status, 503, "{m}: {}", r.text());
         assert!(r.text().contains("learned matching is not loaded"), "{}", r.text());

@@ -20,6 +20,10 @@ pub enum Method {
     LearnedMatching,
     /// The full learned 3DFMNet: learned focusing and learned matching.
     LearnedFull,
+    /// Point-pair focusing; point-pair matching on the points the network's instance mask keeps.
+    Masked,
+    /// Learned focusing; point-pair matching on the points the instance mask keeps.
+    LearnedMasked,
     /// The best measured combination whose parts are available here (see BENCHMARKS.md).
     Auto,
 }
@@ -122,6 +126,8 @@ impl RegisterArgs {
             Method::Learned => (true, false),
             Method::LearnedMatching => (false, true),
             Method::LearnedFull => (true, true),
+            Method::Masked => (false, true),
+            Method::LearnedMasked => (true, true),
             Method::Auto => (AUTO_FOCUS == FocusMethod::Learned, AUTO_MATCH == MatchMethod::Learned),
         };
         let sessions = rayon::current_num_threads();
@@ -139,7 +145,11 @@ impl RegisterArgs {
         Ok(Loaded {
             pipeline: Pipeline::with_networks(focus_net.clone(), match_net.clone()),
             focus: if focus_net.is_some() { FocusMethod::Learned } else { FocusMethod::Geometric },
-            matching: if match_net.is_some() { MatchMethod::Learned } else { MatchMethod::Geometric },
+            matching: match (&match_net, self.method) {
+                (None, _) => MatchMethod::Geometric,
+                (Some(_), Method::Masked | Method::LearnedMasked) => MatchMethod::MaskedPairs,
+                (Some(_), _) => MatchMethod::Learned,
+            },
             focus_net,
             match_net,
         })

@@ -9,11 +9,12 @@ use nalgebra::{Point3, Translation3};
 
 use super::focuser::to_diameters;
 use super::match_inputs::{MatchSide, crop_frame};
-use super::match_post::{MatchResult, Side, postprocess};
+use super::match_post::{MatchOutputs, MatchResult, Side, postprocess};
 use super::match_runtime::{MatchModelFeatures, MatchNetwork};
 use super::runtime::LearnedError;
 use crate::focus::proposal::Proposal;
 use crate::geometry::Pose;
+use crate::geometry::kdtree::KdIndex;
 use crate::matching::geometric::PpfMatcher;
 use crate::matching::{Hypothesis, Matcher};
 use crate::model::PreparedModel;
@@ -39,6 +40,93 @@ pub fn to_metres(pose: &Pose, center: &Point3<f64>, diameter: f64) -> Pose {
     Pose::from_parts(Translation3::from(t), pose.rotation)
 }
 
+/// The network's outputs for one proposal, with the crop side they were computed on.
+fn run_network<'m>(
+    net: &MatchNetwork,
+    scene: &SceneData,
+    proposal: &Proposal,
+    model: &'m PreparedModel,
+) -> Result<Option<(MatchSide, MatchOutputs, Cow<'m, MatchModelFeatures>)>, LearnedError> {
+    let features: Cow<MatchModelFeatures> = match &model.learned_match {
+        Some(f) if f.network == net.id => Cow::Borrowed(f),
+        _ => {
+            let side = match_model_side(model, net)
+                .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
+            Cow::Owned(net.model_features(&side)?)
+        }
+    };
+    let pts: Vec<Point3<f32>> = proposal.fine.iter().map(|&i| scene.fine.points[i]).collect();
+    let crop = crop_frame(&pts, &proposal.center.position, model.diameter);
+    let Some(side) = MatchSide::build(&crop, &net.config.inputs) else { return Ok(None) };
+    let out = net.proposal_outputs(&side, &features)?;
+    Ok(Some((side, out, features)))
+}
+
+/// A hybrid of the two matchers: the network's instance mask selects the proposal points
+/// that belong to the instance, and point-pair matching runs on those only, so neighbouring
+/// parts in the crop cannot win the vote.
+pub struct MaskedPairMatcher {
+    pub net: Arc<MatchNetwork>,
+    pub pairs: PpfMatcher,
+    /// Below this many masked coarse points the whole proposal is matched.
+    pub min_points: usize,
+}
+
+impl MaskedPairMatcher {
+    pub fn new(net: Arc<MatchNetwork>) -> Self {
+        Self { net, pairs: PpfMatcher::default(), min_points: 20 }
+    }
+
+    /// The proposal's coarse points on the instance: those whose nearest crop superpoint the
+    /// network marks as instance.
+    pub fn instance_points(
+        &self,
+        scene: &SceneData,
+        proposal: &Proposal,
+        model: &PreparedModel,
+    ) -> Result<Option<Vec<usize>>, LearnedError> {
+        let Some((side, out, _)) = run_network(&self.net, scene, proposal, model)? else { return Ok(None) };
+        let nodes = KdIndex::new(side.inputs.nodes());
+        let threshold = self.net.config.matching.mask_logit;
+        let pts: Vec<Point3<f32>> = proposal.coarse.iter().map(|&i| scene.coarse.points[i]).collect();
+        let crop = crop_frame(&pts, &proposal.center.position, model.diameter);
+        Ok(Some(
+            proposal
+                .coarse
+                .iter()
+                .zip(&crop)
+                .filter(|(_, p)| nodes.nearest(p).is_some_and(|n| out.inst_logit[n.index] > threshold))
+                .map(|(&i, _)| i)
+                .collect(),
+        ))
+    }
+}
+
+impl Matcher for MaskedPairMatcher {
+    fn name(&self) -> &'static str {
+        "masked point pairs"
+    }
+
+    fn match_proposal(
+        &self,
+        scene: &SceneData,
+        proposal: &Proposal,
+        model: &PreparedModel,
+    ) -> Vec<Hypothesis> {
+        match self.instance_points(scene, proposal, model) {
+            Ok(Some(keep)) if keep.len() >= self.min_points => {
+                let masked = Proposal { coarse: keep, ..proposal.clone() };
+                self.pairs.match_proposal(scene, &masked, model)
+            }
+            Ok(_) => self.pairs.match_proposal(scene, proposal, model),
+            Err(e) => {
+                tracing::warn!(error = %e, "instance mask failed; point-pair matching on the whole proposal");
+                self.pairs.match_proposal(scene, proposal, model)
+            }
+        }
+    }
+}
+
 /// The matching network, falling back to point-pair matching when it cannot run.
 pub struct LearnedMatcher {
     pub net: Arc<MatchNetwork>,
@@ -58,18 +146,9 @@ impl LearnedMatcher {
         model: &PreparedModel,
     ) -> Result<Option<MatchResult>, LearnedError> {
         let cfg = &self.net.config;
-        let features: Cow<MatchModelFeatures> = match &model.learned_match {
-            Some(f) if f.network == self.net.id => Cow::Borrowed(f),
-            _ => {
-                let side = match_model_side(model, &self.net)
-                    .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
-                Cow::Owned(self.net.model_features(&side)?)
-            }
+        let Some((side, out, features)) = run_network(&self.net, scene, proposal, model)? else {
+            return Ok(None);
         };
-        let pts: Vec<Point3<f32>> = proposal.fine.iter().map(|&i| scene.fine.points[i]).collect();
-        let crop = crop_frame(&pts, &proposal.center.position, model.diameter);
-        let Some(side) = MatchSide::build(&crop, &cfg.inputs) else { return Ok(None) };
-        let out = self.net.proposal_outputs(&side, &features)?;
         let model_points: Vec<Point3<f32>> =
             features.points_1.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
         Ok(Some(postprocess(

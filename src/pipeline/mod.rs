@@ -62,6 +62,10 @@ pub enum Method {
     LearnedMatching,
     /// The full learned 3DFMNet.
     LearnedFull,
+    /// Point-pair focusing, point-pair matching on the instance-masked proposal.
+    Masked,
+    /// Learned focusing, point-pair matching on the instance-masked proposal.
+    LearnedMasked,
 }
 
 impl Method {
@@ -71,6 +75,8 @@ impl Method {
             Method::LearnedFocusing => (FocusMethod::Learned, MatchMethod::Geometric),
             Method::LearnedMatching => (FocusMethod::Geometric, MatchMethod::Learned),
             Method::LearnedFull => (FocusMethod::Learned, MatchMethod::Learned),
+            Method::Masked => (FocusMethod::Geometric, MatchMethod::MaskedPairs),
+            Method::LearnedMasked => (FocusMethod::Learned, MatchMethod::MaskedPairs),
         }
     }
 }
@@ -86,6 +92,8 @@ pub enum MatchMethod {
     Geometric,
     /// The 3DFMNet dual-masking matching network (falls back to point pairs if it cannot run).
     Learned,
+    /// Point-pair matching on the proposal points the network's instance mask keeps.
+    MaskedPairs,
 }
 
 /// The focusing stage of a request.
@@ -155,6 +163,8 @@ pub struct Pipeline {
     pub matcher: Box<dyn Matcher>,
     /// The learned matcher, when its network loaded; requests for it otherwise get `matcher`.
     pub learned_matcher: Option<Box<dyn Matcher>>,
+    /// The instance-masked point-pair matcher (same network).
+    pub masked_matcher: Option<Box<dyn Matcher>>,
 }
 
 /// One focusing work item: a (possibly reduced) scene and the model. Centers within
@@ -226,6 +236,7 @@ impl Pipeline {
             learned_focuser: None,
             matcher: Box::new(crate::matching::geometric::PpfMatcher::default()),
             learned_matcher: None,
+            masked_matcher: None,
         }
     }
 
@@ -242,6 +253,9 @@ impl Pipeline {
         Self {
             learned_focuser: focus
                 .map(|n| Box::new(crate::learned::LearnedFocuser::new(n)) as Box<dyn Focuser>),
+            masked_matcher: matching
+                .clone()
+                .map(|n| Box::new(crate::learned::matcher::MaskedPairMatcher::new(n)) as Box<dyn Matcher>),
             learned_matcher: matching
                 .map(|n| Box::new(crate::learned::LearnedMatcher::new(n)) as Box<dyn Matcher>),
             ..Self::geometric()
@@ -252,6 +266,7 @@ impl Pipeline {
     pub fn matcher_for(&self, method: MatchMethod) -> &dyn Matcher {
         match (method, &self.learned_matcher) {
             (MatchMethod::Learned, Some(m)) => m.as_ref(),
+            (MatchMethod::MaskedPairs, _) => self.masked_matcher.as_deref().unwrap_or(self.matcher.as_ref()),
             _ => self.matcher.as_ref(),
         }
     }

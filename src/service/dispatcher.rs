@@ -85,7 +85,9 @@ impl Dispatcher {
         };
         match requested.map(Method::stages) {
             Some((FocusMethod::Learned, _)) if !self.config.learned => Err(missing("focusing")),
-            Some((_, MatchMethod::Learned)) if !self.config.learned_matching => Err(missing("matching")),
+            Some((_, MatchMethod::Learned | MatchMethod::MaskedPairs)) if !self.config.learned_matching => {
+                Err(missing("matching"))
+            }
             Some(stages) => Ok(stages),
             None => Ok((
                 if self.config.learned { crate::pipeline::AUTO_FOCUS } else { FocusMethod::Geometric },

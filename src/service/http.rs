@@ -274,9 +274,11 @@ async fn register(
             Some("learned") => Some(StageMethod::LearnedFocusing),
             Some("learned-matching") => Some(StageMethod::LearnedMatching),
             Some("learned-full") => Some(StageMethod::LearnedFull),
+            Some("masked") => Some(StageMethod::Masked),
+            Some("learned-masked") => Some(StageMethod::LearnedMasked),
             Some(other) => {
                 return Err(ServiceError::InvalidArgument(format!(
-                    "method '{other}': use geometric, learned, learned-matching, learned-full or auto"
+                    "method '{other}': use geometric, learned, learned-matching, learned-full, masked, learned-masked or auto"
                 )));
             }
         };
