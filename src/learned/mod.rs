@@ -7,8 +7,13 @@
 //! scene branch; [`focuser`] shifts the superpoints by their predicted offsets, keeps the
 //! object ones and clusters them into centers.
 //!
+//! Learned matching works per proposal: [`match_inputs`] builds the crop's inputs in the crop
+//! frame, [`match_runtime`] runs the proposal graph against the model branch stored with the
+//! model, [`match_post`] masks, matches (Sinkhorn) and solves local-to-global poses, and
+//! [`matcher`] hands the hypotheses to the pipeline's refinement and verification.
+//!
 //! Training is tooling (`train/`, PyTorch): it reads samples written by [`dataset`] and ships
-//! ONNX graphs and `config.json` in `models/focus/`.
+//! ONNX graphs and `config.json` in `models/focus/` and `models/match/`.
 
 pub mod config;
 pub mod dataset;

@@ -1,7 +1,8 @@
 //! Matching: pair-wise registration of the model to one proposal, producing pose hypotheses.
 //!
-//! A [`Matcher`] is either the learning-free point-pair vote ([`geometric`]) or, later, the
-//! learned dual-masking network; the pose stage after it does not care which.
+//! A [`Matcher`] is the learning-free point-pair vote ([`geometric`]), the learned dual-masking
+//! network or point-pair voting on its instance mask (`crate::learned::matcher`); the pose
+//! stage after it does not care which.
 
 pub mod geometric;
 

@@ -81,7 +81,9 @@ impl Method {
     }
 }
 
-/// What `auto` matching means where the network is loaded (BENCHMARKS.md, "Learned matching").
+/// What `auto` matching means where the network is loaded (BENCHMARKS.md section 9): today
+/// point-pair voting. The learned matcher's dev MF is 32.8 against 92.8; the instance-masked
+/// hybrid's is 93.2 but it takes ~40% longer per scene.
 pub const AUTO_MATCH: MatchMethod = MatchMethod::Geometric;
 
 /// The matching stage of a request.
