@@ -4,7 +4,7 @@
 //! its parent superpoint, which groups the fine points into the patches that point matching
 //! works on.
 //!
-//! Training samples are written with this code ([`crate::cli`]'s `train-match-data`) and
+//! Training samples are written with this code (`focusreg train-match-data`) and
 //! serving builds its inputs with it, so both see the same numbers.
 
 use nalgebra::{Point3, Vector3};
