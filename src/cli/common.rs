@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use focusreg::focus::proposal::ProposalParams;
 use focusreg::learned::{FocusNetwork, MatchNetwork};
-use focusreg::pipeline::{FocusMethod, MatchMethod, Pipeline, RegisterOptions};
+use focusreg::pipeline::{FocusMethod, MatchMethod, Method as StageMethod, Pipeline, RegisterOptions};
 
 /// Which focusing and matching stages to run.
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -37,6 +37,22 @@ pub enum Masks {
     /// Overlap mask only (every crop node kept).
     Overlap,
     None,
+}
+
+impl Method {
+    /// The stages asked for: the service's [`StageMethod`], or for `auto` the best measured ones.
+    fn stages(self) -> (FocusMethod, MatchMethod) {
+        let m = match self {
+            Method::Geometric => StageMethod::Geometric,
+            Method::Learned => StageMethod::LearnedFocusing,
+            Method::LearnedMatching => StageMethod::LearnedMatching,
+            Method::LearnedFull => StageMethod::LearnedFull,
+            Method::Masked => StageMethod::Masked,
+            Method::LearnedMasked => StageMethod::LearnedMasked,
+            Method::Auto => return (AUTO_FOCUS, AUTO_MATCH),
+        };
+        m.stages()
+    }
 }
 
 /// What `auto` runs when the networks are available: the combination with the best dev-set MF.
@@ -121,15 +137,8 @@ impl RegisterArgs {
     /// falls back to the geometric stage (with a warning).
     pub fn pipeline(&self) -> anyhow::Result<Loaded> {
         let auto = self.method == Method::Auto;
-        let (want_focus, want_match) = match self.method {
-            Method::Geometric => (false, false),
-            Method::Learned => (true, false),
-            Method::LearnedMatching => (false, true),
-            Method::LearnedFull => (true, true),
-            Method::Masked => (false, true),
-            Method::LearnedMasked => (true, true),
-            Method::Auto => (AUTO_FOCUS == FocusMethod::Learned, AUTO_MATCH == MatchMethod::Learned),
-        };
+        let (focus, matching) = self.method.stages();
+        let (want_focus, want_match) = (focus == FocusMethod::Learned, matching != MatchMethod::Geometric);
         let sessions = rayon::current_num_threads();
         let focus_net = load_net(want_focus, auto, self.models_dir.join("focus"), "focusing", |d| {
             FocusNetwork::load(d, sessions, 1)
@@ -144,12 +153,9 @@ impl RegisterArgs {
         })?;
         Ok(Loaded {
             pipeline: Pipeline::with_networks(focus_net.clone(), match_net.clone()),
-            focus: if focus_net.is_some() { FocusMethod::Learned } else { FocusMethod::Geometric },
-            matching: match (&match_net, self.method) {
-                (None, _) => MatchMethod::Geometric,
-                (Some(_), Method::Masked | Method::LearnedMasked) => MatchMethod::MaskedPairs,
-                (Some(_), _) => MatchMethod::Learned,
-            },
+            // A stage whose network `auto` could not load runs geometrically.
+            focus: if focus_net.is_some() { focus } else { FocusMethod::Geometric },
+            matching: if match_net.is_some() { matching } else { MatchMethod::Geometric },
             focus_net,
             match_net,
         })
