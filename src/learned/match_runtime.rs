@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::config::FocusNetConfig;
 use super::match_inputs::MatchSide;
 use super::match_post::{MatchOutputs, MatchPostParams};
-use super::runtime::{LearnedError, SessionPool, branch_values, extract, flat_points, view};
+use super::runtime::{LearnedError, SessionPool, branch_values, extract, flat_points, load_graphs, view};
 
 /// `models/match/config.json`: the input pre-processing (the focusing network's settings
 /// format) and the post-processing.
@@ -81,25 +81,15 @@ fn run_named(
 impl MatchNetwork {
     /// Loads `dir/{config.json, match_model_branch.onnx, match_proposal_branch.onnx}`.
     pub fn load(dir: &Path, sessions: usize, threads: usize) -> Result<Self, LearnedError> {
-        let cfg_path = dir.join("config.json");
-        let weights =
-            |path: &Path, reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
-        let text = std::fs::read(&cfg_path).map_err(|e| weights(&cfg_path, e.to_string()))?;
-        let config: MatchNetConfig =
-            serde_json::from_slice(&text).map_err(|e| weights(&cfg_path, e.to_string()))?;
-        config.inputs.validate().map_err(|e| weights(&cfg_path, e))?;
-        let model_path = dir.join("match_model_branch.onnx");
-        let proposal_path = dir.join("match_proposal_branch.onnx");
-        let mut hash = crc32fast::Hasher::new();
-        for p in [&cfg_path, &model_path, &proposal_path] {
-            hash.update(&std::fs::read(p).map_err(|e| weights(p, e.to_string()))?);
-        }
-        Ok(Self {
-            config,
-            id: format!("matchnet-{:08x}", hash.finalize()),
-            model_branch: SessionPool::load(&model_path, sessions, threads)?,
-            proposal_branch: SessionPool::load(&proposal_path, sessions, threads)?,
-        })
+        let g = load_graphs(
+            dir,
+            "matchnet",
+            ["match_model_branch.onnx", "match_proposal_branch.onnx"],
+            |c: &MatchNetConfig| c.inputs.validate(),
+            sessions,
+            threads,
+        )?;
+        Ok(Self { config: g.config, id: g.id, model_branch: g.first, proposal_branch: g.second })
     }
 
     /// Runs the model branch on a model side (see [`MatchSide::build`]).

@@ -194,29 +194,57 @@ pub(super) fn extract(
     Ok((shape.iter().map(|&d| d as usize).collect(), data.to_vec()))
 }
 
+/// A shipped network folder: `config.json` and two graphs, with an id that hashes all three
+/// (stored with the model features they produce, so stale ones are recognised).
+pub(super) struct LoadedGraphs<C> {
+    pub config: C,
+    pub id: String,
+    pub first: SessionPool,
+    pub second: SessionPool,
+}
+
+/// Loads `dir/config.json` (checked by `validate`) and `dir/{graphs}` with `sessions` sessions
+/// per graph; the id is `name-<crc32>`.
+pub(super) fn load_graphs<C: serde::de::DeserializeOwned>(
+    dir: &Path,
+    name: &str,
+    graphs: [&str; 2],
+    validate: impl FnOnce(&C) -> Result<(), String>,
+    sessions: usize,
+    threads: usize,
+) -> Result<LoadedGraphs<C>, LearnedError> {
+    let cfg_path = dir.join("config.json");
+    let weights =
+        |path: &Path, reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
+    let text = std::fs::read(&cfg_path).map_err(|e| weights(&cfg_path, e.to_string()))?;
+    let config: C = serde_json::from_slice(&text).map_err(|e| weights(&cfg_path, e.to_string()))?;
+    validate(&config).map_err(|e| weights(&cfg_path, e))?;
+    let [a, b] = graphs.map(|g| dir.join(g));
+    let mut hash = crc32fast::Hasher::new();
+    for p in [&cfg_path, &a, &b] {
+        hash.update(&std::fs::read(p).map_err(|e| weights(p, e.to_string()))?);
+    }
+    Ok(LoadedGraphs {
+        config,
+        id: format!("{name}-{:08x}", hash.finalize()),
+        first: SessionPool::load(&a, sessions, threads)?,
+        second: SessionPool::load(&b, sessions, threads)?,
+    })
+}
+
 impl FocusNetwork {
     /// Loads `dir/{config.json, model_branch.onnx, scene_branch.onnx}` with `sessions` sessions
     /// per graph.
     pub fn load(dir: &Path, sessions: usize, threads: usize) -> Result<Self, LearnedError> {
-        let cfg_path = dir.join("config.json");
-        let weights =
-            |path: &Path, reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
-        let text = std::fs::read(&cfg_path).map_err(|e| weights(&cfg_path, e.to_string()))?;
-        let config: FocusNetConfig =
-            serde_json::from_slice(&text).map_err(|e| weights(&cfg_path, e.to_string()))?;
-        config.validate().map_err(|e| weights(&cfg_path, e))?;
-        let model_path = dir.join("model_branch.onnx");
-        let scene_path = dir.join("scene_branch.onnx");
-        let mut hash = crc32fast::Hasher::new();
-        for p in [&cfg_path, &model_path, &scene_path] {
-            hash.update(&std::fs::read(p).map_err(|e| weights(p, e.to_string()))?);
-        }
-        Ok(Self {
-            config,
-            id: format!("focusnet-{:08x}", hash.finalize()),
-            model_branch: SessionPool::load(&model_path, sessions, threads)?,
-            scene_branch: SessionPool::load(&scene_path, sessions, threads)?,
-        })
+        let g = load_graphs(
+            dir,
+            "focusnet",
+            ["model_branch.onnx", "scene_branch.onnx"],
+            FocusNetConfig::validate,
+            sessions,
+            threads,
+        )?;
+        Ok(Self { config: g.config, id: g.id, model_branch: g.first, scene_branch: g.second })
     }
 
     /// Runs the model branch.
