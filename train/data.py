@@ -21,7 +21,13 @@ def load_branch(d, prefix, geodesic):
 def load_sample(d):
     s = {"dir": d, "scene": load_branch(d, "scene", True), "model": load_branch(d, "model", False)}
     # Targets are absent in inference-only folders (the golden parity data).
-    for key in ("node_instance", "node_offset", "pairs", "centers"):
+    load_optional(s, d, ("node_instance", "node_offset", "pairs", "centers"))
+    return s
+
+
+def load_optional(s, d, keys):
+    """Adds to s the arrays d/<key>.npy that exist, and d/meta.json as s["meta"]."""
+    for key in keys:
         path = os.path.join(d, f"{key}.npy")
         if os.path.exists(path):
             s[key] = torch.from_numpy(np.load(path))
@@ -29,7 +35,6 @@ def load_sample(d):
     if os.path.exists(meta):
         with open(meta) as f:
             s["meta"] = json.load(f)
-    return s
 
 
 def sample_dirs(root):

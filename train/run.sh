@@ -6,15 +6,7 @@
 # 3. training, resumable: re-running continues from DATA/run/last.pt (train/train.py);
 # 4. export to models/focus/ and golden parity data to tests/data/focus_golden/ (train/export.py).
 set -euo pipefail
-ROOT="$(cd "$(dirname "$0")/.." && pwd)"
-DATA="$(realpath -m "${1:-$ROOT/train-data}")"
-VENV="${FOCUSREG_TRAIN_VENV:-$DATA/venv}"
-if [ ! -x "$VENV/bin/python" ]; then
-  python3 -m venv "$VENV"
-  "$VENV/bin/pip" install -q -r "$ROOT/train/requirements.txt"
-fi
-(cd "$ROOT" && cargo build --release)
-BIN="$ROOT/target/release/focusreg"
+. "$(dirname "$0")/env.sh"
 FOCUSREG_BIN="$BIN" "$ROOT/train/build_data.sh" "$DATA" 0 400 950 30
 "$VENV/bin/python" "$ROOT/train/train.py" --data "$DATA/samples" --work "$DATA/run"
 # Golden parity sample: a small bin of a validation object (never trained on).

@@ -7,15 +7,7 @@
 # 3. training, resumable: re-running continues from DATA/match-run/last.pt (train/train_match.py);
 # 4. export to models/match/ and golden parity data to tests/data/match_golden/ (train/export_match.py).
 set -euo pipefail
-ROOT="$(cd "$(dirname "$0")/.." && pwd)"
-DATA="$(realpath -m "${1:-$ROOT/train-data}")"
-VENV="${FOCUSREG_TRAIN_VENV:-$DATA/venv}"
-if [ ! -x "$VENV/bin/python" ]; then
-  python3 -m venv "$VENV"
-  "$VENV/bin/pip" install -q -r "$ROOT/train/requirements.txt"
-fi
-(cd "$ROOT" && cargo build --release)
-BIN="$ROOT/target/release/focusreg"
+. "$(dirname "$0")/env.sh"
 [ -d "$DATA/sets/train" ] || FOCUSREG_BIN="$BIN" "$ROOT/train/build_data.sh" "$DATA" 0 400 950 30
 "$BIN" train-match-data --set "$DATA/sets/train" --out "$DATA/match/train" --per-scene 3
 "$BIN" train-match-data --set "$DATA/sets/val" --out "$DATA/match/val" --per-scene 4

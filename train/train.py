@@ -53,6 +53,22 @@ def losses(net, s, tcfg):
     return total, {"circle": circ.item(), "offset_l1": l1.item(), "offset_dir": direction.item(), "objectness": bce.item()}
 
 
+def train_step(net, opt, loss_fn, s, tcfg, step, acc):
+    """One Adam step on sample s at the learning rate decayed to `step`; appends the loss and its
+    parts to acc. Shared by the focusing and the matching training. Returns the learning rate."""
+    lr = tcfg["lr"] * tcfg["lr_decay_per_1k"] ** (step / 1000.0)
+    for g in opt.param_groups:
+        g["lr"] = lr
+    total, parts = loss_fn(net, s, tcfg)
+    opt.zero_grad()
+    total.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), tcfg["grad_clip"])
+    opt.step()
+    for k, v in {"loss": total.item(), **parts}.items():
+        acc.setdefault(k, []).append(v)
+    return lr
+
+
 @torch.no_grad()
 def validate(net, samples, cfg):
     net.eval()
@@ -122,17 +138,8 @@ def main():
             order = list(range(len(train)))
             random.shuffle(order)
         s = train[order.pop()]
-        lr = tcfg["lr"] * tcfg["lr_decay_per_1k"] ** (step / 1000.0)
-        for g in opt.param_groups:
-            g["lr"] = lr
-        total, parts = losses(net, s, tcfg)
-        opt.zero_grad()
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), tcfg["grad_clip"])
-        opt.step()
+        lr = train_step(net, opt, losses, s, tcfg, step, acc)
         step += 1
-        for k, v in {"loss": total.item(), **parts}.items():
-            acc.setdefault(k, []).append(v)
         val_r = val_p = ""
         if step % tcfg["val_every"] == 0 or step == a.steps:
             val_r, val_p = validate(net, val, cfg)

@@ -17,7 +17,6 @@ Losses (weights in config.MATCH["train"]["loss_weights"]):
 """
 import argparse
 import csv
-import json
 import math
 import os
 import random
@@ -28,10 +27,10 @@ import torch
 import torch.nn.functional as F
 
 import config
-from data import load_branch, sample_dirs
+from data import load_branch, load_optional, sample_dirs
 from matchnet import OUTPUTS, MatchNet, net_config
 from postprocess_match import pose_errors, run as postprocess_run
-from train import circle_loss
+from train import circle_loss, train_step
 
 
 def pairwise(a, b):
@@ -90,14 +89,7 @@ def build_targets(s, tg, k):
 
 def load_match_sample(d, targets=True):
     s = {"dir": d, "crop": load_branch(d, "crop", True), "model": load_branch(d, "model", True)}
-    for key in ("crop_up_1", "model_up_1", "crop_inst_1", "crop_inst_2", "gt_pose"):
-        path = os.path.join(d, f"{key}.npy")
-        if os.path.exists(path):
-            s[key] = torch.from_numpy(np.load(path))
-    meta = os.path.join(d, "meta.json")
-    if os.path.exists(meta):
-        with open(meta) as f:
-            s["meta"] = json.load(f)
+    load_optional(s, d, ("crop_up_1", "model_up_1", "crop_inst_1", "crop_inst_2", "gt_pose"))
     if targets and "gt_pose" in s:
         build_targets(s, config.MATCH["targets"], config.MATCH["post"]["patch_k"])
     return s
@@ -242,17 +234,8 @@ def main():
             order = list(range(len(train)))
             random.shuffle(order)
         s = train[order.pop()]
-        lr = tr["lr"] * tr["lr_decay_per_1k"] ** (step / 1000.0)
-        for g in opt.param_groups:
-            g["lr"] = lr
-        total, parts = losses(net, s, tr)
-        opt.zero_grad()
-        total.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), tr["grad_clip"])
-        opt.step()
+        lr = train_step(net, opt, losses, s, tr, step, acc)
         step += 1
-        for k, v in {"loss": total.item(), **parts}.items():
-            acc.setdefault(k, []).append(v)
         vals = {}
         if step % tr["val_every"] == 0 or step == a.steps:
             if len(val) < tr["val_max"] and os.path.isdir(val_root):
