@@ -1,6 +1,7 @@
 //! End to end through the CLI, as CI can run it without any external data: `focusreg synth`
 //! makes bin scenes of a procedural part, `focusreg bench` registers them with the geometric
-//! pipeline and scores the predictions against the simulator's ground truth.
+//! pipeline and with the default (`auto`: the cascade of learned focusing and point-pair
+//! voting) and scores the predictions against the simulator's ground truth.
 //!
 //! The floors are well below what the pipeline reaches on these seeds (MF ~0.97), so they
 //! catch regressions, not noise.
@@ -22,11 +23,12 @@ fn focusreg(args: &[&str]) {
     );
 }
 
-/// Synthesises `scenes` scenes of `part`, benches them, returns the summary JSON.
-fn synth_and_bench(dir: &Path, part: &str, seed: u64) -> serde_json::Value {
+/// Synthesises three scenes of `part`, benches them with `--method method`, returns the
+/// summary JSON.
+fn synth_and_bench(dir: &Path, part: &str, seed: u64, method: &str) -> serde_json::Value {
     let set = dir.join(part);
-    let pred = dir.join(format!("{part}-pred"));
-    let summary = dir.join(format!("{part}.json"));
+    let pred = dir.join(format!("{part}-{method}-pred"));
+    let summary = dir.join(format!("{part}-{method}.json"));
     let s = |p: &Path| p.to_str().unwrap().to_string();
     focusreg(&[
         "synth",
@@ -43,7 +45,18 @@ fn synth_and_bench(dir: &Path, part: &str, seed: u64) -> serde_json::Value {
         "--out",
         &s(&set),
     ]);
-    focusreg(&["bench", "--set", &s(&set), "--pred-out", &s(&pred), "--json", &s(&summary)]);
+    let summary_s = s(&summary);
+    focusreg(&[
+        "bench",
+        "--set",
+        &s(&set),
+        "--pred-out",
+        &s(&pred),
+        "--json",
+        &summary_s,
+        "--method",
+        method,
+    ]);
     // Every scene got a prediction file in the documented format.
     for e in std::fs::read_dir(set.join("scenes")).unwrap() {
         let name = e.unwrap().file_name().into_string().unwrap();
@@ -63,20 +76,33 @@ fn synth_and_bench(dir: &Path, part: &str, seed: u64) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(&summary).unwrap()).unwrap()
 }
 
+/// MR / MP / MF of a bench summary, with the floors every method must reach here.
+fn scores(summary: &serde_json::Value, what: &str) -> (f64, f64, f64) {
+    let e = &summary["eval"];
+    let (mr, mp, mf) = (e["MR"].as_f64().unwrap(), e["MP"].as_f64().unwrap(), e["MF"].as_f64().unwrap());
+    eprintln!("{what}: MR {mr:.3} MP {mp:.3} MF {mf:.3}");
+    assert!(mf >= 0.85, "{what}: MF {mf:.3} below the floor (MR {mr:.3}, MP {mp:.3})");
+    assert!(mp >= 0.85, "{what}: MP {mp:.3} below the floor");
+    (mr, mp, mf)
+}
+
 #[test]
 fn geometric_pipeline_finds_the_parts_in_synthetic_bins() {
     let tmp = tempfile::tempdir().unwrap();
     for (part, seed) in [("nut", 7), ("tee", 7), ("screw", 11)] {
-        let summary = synth_and_bench(tmp.path(), part, seed);
-        let (mr, mp, mf) = (
-            summary["eval"]["MR"].as_f64().unwrap(),
-            summary["eval"]["MP"].as_f64().unwrap(),
-            summary["eval"]["MF"].as_f64().unwrap(),
-        );
-        eprintln!("{part}: MR {mr:.3} MP {mp:.3} MF {mf:.3}");
-        assert!(mf >= 0.85, "{part}: MF {mf:.3} below the floor (MR {mr:.3}, MP {mp:.3})");
-        assert!(mp >= 0.85, "{part}: MP {mp:.3} below the floor");
+        let summary = synth_and_bench(tmp.path(), part, seed, "geometric");
+        scores(&summary, part);
         let center_recall = summary["centers"]["MR"].as_f64().unwrap();
         assert!(center_recall >= 0.8, "{part}: focusing center recall {center_recall:.3}");
+    }
+}
+
+/// The default method (the cascade with the shipped focusing network) on parts the network
+/// never saw, at the same floors.
+#[test]
+fn the_default_cascade_finds_the_parts_in_synthetic_bins() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (part, seed) in [("nut", 7), ("tee", 7), ("screw", 11)] {
+        scores(&synth_and_bench(tmp.path(), part, seed, "auto"), &format!("{part} (auto)"));
     }
 }

@@ -1,7 +1,7 @@
 //! The learned focusing stage through the service: chosen per request over HTTP and gRPC,
 //! its model branch computed at upload, unknown methods refused, and a server without the
-//! network answering `learned` with 503 / UNAVAILABLE while `auto` still works; the same for
-//! learned matching and the full learned method.
+//! network answering `learned` and `cascade` with 503 / UNAVAILABLE while `auto` still works;
+//! the same for learned matching and the full learned method.
 
 mod common;
 
@@ -39,6 +39,25 @@ fn learned_focusing_is_served_per_request_and_refused_clearly_without_the_networ
     });
     let grpc = grpc.expect("gRPC register with METHOD_LEARNED");
     assert_eq!(grpc.instances.len(), found);
+    // The cascade (network first, point-pair voting on what it left) is what auto and the
+    // default run where the network is loaded; it keeps what the network's round found.
+    let cascade = http_request(server.http, "POST", &path("cascade"), &[], &body).unwrap();
+    assert_eq!(cascade.status, 200, "{}", cascade.text());
+    let cascade = cascade.json()["instances"].clone();
+    assert!(cascade.as_array().unwrap().len() >= found, "{cascade}");
+    let auto = http_request(server.http, "POST", "/v1/models/nut/register", &[], &body).unwrap();
+    assert_eq!(auto.json()["instances"], cascade, "the default is not the cascade");
+    let grpc = rt.block_on(async {
+        let mut c = server.client().await;
+        let mut req = xyz_request("nut", set.scene_xyz(scene));
+        req.options =
+            Some(proto::RegisterOptions { method: proto::Method::Cascade as i32, ..Default::default() });
+        c.register(req).await.map(|r| r.into_inner())
+    });
+    assert_eq!(
+        grpc.expect("gRPC register with METHOD_CASCADE").instances.len(),
+        cascade.as_array().unwrap().len()
+    );
     drop(server);
 
     // Without the network: learned is unavailable, auto (the default) is geometric.
@@ -47,9 +66,11 @@ fn learned_focusing_is_served_per_request_and_refused_clearly_without_the_networ
         &["--models-dir", tmp.path().join("none").to_str().unwrap()],
     );
     upload_ready(server.http, "nut", &set.model_bytes());
-    let r = http_request(server.http, "POST", &path("learned"), &[], &body).unwrap();
-    assert_eq!(r.status, 503, "{}", r.text());
-    assert!(r.text().contains("learned focusing is not loaded"), "{}", r.text());
+    for m in ["learned", "cascade"] {
+        let r = http_request(server.http, "POST", &path(m), &[], &body).unwrap();
+        assert_eq!(r.status, 503, "{m}: {}", r.text());
+        assert!(r.text().contains("learned focusing is not loaded"), "{}", r.text());
+    }
     let r = http_request(server.http, "POST", &path("auto"), &[], &body).unwrap();
     assert_eq!(r.status, 200, "{}", r.text());
     assert!(!r.json()["instances"].as_array().unwrap().is_empty());

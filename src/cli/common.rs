@@ -24,6 +24,8 @@ pub enum Method {
     Masked,
     /// Learned focusing; point-pair matching on the points the instance mask keeps.
     LearnedMasked,
+    /// Learned focusing first, point-pair focusing on what it left; point-pair matching.
+    Cascade,
     /// The best measured combination whose parts are available here (see BENCHMARKS.md).
     Auto,
 }
@@ -49,6 +51,7 @@ impl Method {
             Method::LearnedFull => StageMethod::LearnedFull,
             Method::Masked => StageMethod::Masked,
             Method::LearnedMasked => StageMethod::LearnedMasked,
+            Method::Cascade => StageMethod::Cascade,
             Method::Auto => return (AUTO_FOCUS, AUTO_MATCH),
         };
         m.stages()
@@ -62,7 +65,7 @@ pub const AUTO_MATCH: MatchMethod = focusreg::pipeline::AUTO_MATCH;
 /// Registration options of the CLI.
 #[derive(Args, Debug, Clone)]
 pub struct RegisterArgs {
-    #[arg(long, value_enum, default_value_t = Method::Geometric)]
+    #[arg(long, value_enum, default_value_t = Method::Auto)]
     pub method: Method,
     /// Most instances returned.
     #[arg(long, default_value_t = RegisterOptions::default().max_instances)]
@@ -138,7 +141,7 @@ impl RegisterArgs {
     pub fn pipeline(&self) -> anyhow::Result<Loaded> {
         let auto = self.method == Method::Auto;
         let (focus, matching) = self.method.stages();
-        let (want_focus, want_match) = (focus == FocusMethod::Learned, matching != MatchMethod::Geometric);
+        let (want_focus, want_match) = (focus.uses_network(), matching != MatchMethod::Geometric);
         let sessions = rayon::current_num_threads();
         let focus_net = load_net(want_focus, auto, self.models_dir.join("focus"), "focusing", |d| {
             FocusNetwork::load(d, sessions, 1)

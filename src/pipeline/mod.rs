@@ -47,10 +47,11 @@ pub struct RegisterOptions {
     pub matching: MatchMethod,
 }
 
-/// What `auto` focusing means where the network is loaded: the stage with the better
-/// measured dev-set MF (BENCHMARKS.md, "Learned focusing"). Today point-pair voting: the
-/// shipped network's end-to-end MF is 91.5 against 92.8.
-pub const AUTO_FOCUS: FocusMethod = FocusMethod::Geometric;
+/// What `auto` focusing means where the network is loaded: the stage with the best measured
+/// dev-set MF that is not slower than the geometric pipeline (BENCHMARKS.md section 10). Today
+/// the cascade: learned focusing alone misses instances (MF 91.5) and point-pair voting alone
+/// over-proposes (MF 92.8, slower); the network first and voting on what it left reaches 94.0.
+pub const AUTO_FOCUS: FocusMethod = FocusMethod::Cascade;
 
 /// A request's choice of stages: the `method` of both APIs and the CLI.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -66,6 +67,9 @@ pub enum Method {
     Masked,
     /// Learned focusing, point-pair matching on the instance-masked proposal.
     LearnedMasked,
+    /// Learned focusing in the first round, point-pair focusing on what it left; point-pair
+    /// matching.
+    Cascade,
 }
 
 impl Method {
@@ -77,6 +81,7 @@ impl Method {
             Method::LearnedFull => (FocusMethod::Learned, MatchMethod::Learned),
             Method::Masked => (FocusMethod::Geometric, MatchMethod::MaskedPairs),
             Method::LearnedMasked => (FocusMethod::Learned, MatchMethod::MaskedPairs),
+            Method::Cascade => (FocusMethod::Cascade, MatchMethod::Geometric),
         }
     }
 }
@@ -106,6 +111,26 @@ pub enum FocusMethod {
     Geometric,
     /// The 3DFMNet focusing network (falls back to point-pair voting if it cannot run).
     Learned,
+    /// The network in the first round, point-pair voting in the later ones. The network's
+    /// centers are few and nearly all right, so the first round is cheap and precise; voting
+    /// on the points it left finds the instances it missed.
+    Cascade,
+}
+
+impl FocusMethod {
+    /// The stage that runs in `round` (0-based).
+    pub fn in_round(self, round: usize) -> FocusMethod {
+        match self {
+            FocusMethod::Cascade if round == 0 => FocusMethod::Learned,
+            FocusMethod::Cascade => FocusMethod::Geometric,
+            m => m,
+        }
+    }
+
+    /// Whether some round runs the focusing network.
+    pub fn uses_network(self) -> bool {
+        matches!(self, FocusMethod::Learned | FocusMethod::Cascade)
+    }
 }
 
 impl Default for RegisterOptions {
@@ -275,7 +300,7 @@ impl Pipeline {
 
     /// The focuser a method runs on.
     pub fn focuser_for(&self, method: FocusMethod) -> &dyn Focuser {
-        match (method, &self.learned_focuser) {
+        match (method.in_round(0), &self.learned_focuser) {
             (FocusMethod::Learned, Some(f)) => f.as_ref(),
             _ => self.focuser.as_ref(),
         }
@@ -403,7 +428,7 @@ pub async fn register_staged<R: StageRunner>(
                 exclude: kept.iter().map(|k| k.center).collect(),
                 exclude_radius: dup_distance,
                 proposals: opts.proposals,
-                method: opts.focus,
+                method: opts.focus.in_round(round),
             })
             .await?;
         all_centers.extend(centers);
@@ -458,4 +483,19 @@ pub fn duplicate_distance(model: &PreparedModel) -> f64 {
 
 fn ms_since(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cascade_runs_the_network_first_and_voting_after() {
+        let rounds: Vec<FocusMethod> = (0..3).map(|r| FocusMethod::Cascade.in_round(r)).collect();
+        assert_eq!(rounds, [FocusMethod::Learned, FocusMethod::Geometric, FocusMethod::Geometric]);
+        for m in [FocusMethod::Learned, FocusMethod::Geometric] {
+            assert!((0..3).all(|r| m.in_round(r) == m), "{m:?} changes between rounds");
+        }
+        assert!(FocusMethod::Cascade.uses_network() && !FocusMethod::Geometric.uses_network());
+    }
 }

@@ -84,7 +84,7 @@ impl Dispatcher {
             ))
         };
         match requested.map(Method::stages) {
-            Some((FocusMethod::Learned, _)) if !self.config.learned => Err(missing("focusing")),
+            Some((f, _)) if f.uses_network() && !self.config.learned => Err(missing("focusing")),
             Some((_, MatchMethod::Learned | MatchMethod::MaskedPairs)) if !self.config.learned_matching => {
                 Err(missing("matching"))
             }

@@ -210,6 +210,7 @@ fn options(o: Option<proto::RegisterOptions>) -> Result<CallOptions, ServiceErro
         Ok(proto::Method::LearnedFull) => Some(Method::LearnedFull),
         Ok(proto::Method::Masked) => Some(Method::Masked),
         Ok(proto::Method::LearnedMasked) => Some(Method::LearnedMasked),
+        Ok(proto::Method::Cascade) => Some(Method::Cascade),
         Err(_) => return Err(ServiceError::InvalidArgument(format!("unknown method {}", o.method))),
     };
     let max = (o.max_instances > 0).then_some(o.max_instances as usize);

@@ -118,7 +118,8 @@ pub struct RegisterQuery {
     pub max_instances: Option<usize>,
     /// Instances below this confidence are dropped (0..1).
     pub min_confidence: Option<f64>,
-    /// `geometric`, `learned` (503 without the network) or `auto` (the default).
+    /// `geometric`, `learned`, `learned-matching`, `learned-full`, `masked`, `learned-masked`,
+    /// `cascade` (503 without the network each needs) or `auto` (the default).
     pub method: Option<String>,
 }
 
@@ -276,9 +277,10 @@ async fn register(
             Some("learned-full") => Some(StageMethod::LearnedFull),
             Some("masked") => Some(StageMethod::Masked),
             Some("learned-masked") => Some(StageMethod::LearnedMasked),
+            Some("cascade") => Some(StageMethod::Cascade),
             Some(other) => {
                 return Err(ServiceError::InvalidArgument(format!(
-                    "method '{other}': use geometric, learned, learned-matching, learned-full, masked, learned-masked or auto"
+                    "method '{other}': use geometric, learned, learned-matching, learned-full, masked, learned-masked, cascade or auto"
                 )));
             }
         };
