@@ -433,7 +433,14 @@ pub async fn register_staged<R: StageRunner>(
             .await?;
         all_centers.extend(centers);
         timing.focus += ms_since(t);
+        // A cascade's next round runs another focuser, which may find what this one did not,
+        // so it runs even when this round found nothing.
+        let next_differs =
+            round + 1 < opts.rounds && opts.focus.in_round(round + 1) != opts.focus.in_round(round);
         if proposals.is_empty() {
+            if next_differs {
+                continue;
+            }
             break;
         }
         let t = Instant::now();
@@ -461,8 +468,11 @@ pub async fn register_staged<R: StageRunner>(
         pool.extend(outcomes.into_iter().filter_map(|o| o.found));
         kept = suppress_duplicates(pool, dup_distance, 0.25);
         timing.refine += ms_since(t);
-        if round + 1 == opts.rounds || kept.len() == before {
+        if round + 1 == opts.rounds || (kept.len() == before && !next_differs) {
             break;
+        }
+        if kept.len() == before {
+            continue; // nothing new to take out of the scene
         }
         let t = Instant::now();
         let found = kept.iter().map(|k| k.payload.pose).collect();
@@ -497,5 +507,32 @@ mod tests {
             assert!((0..3).all(|r| m.in_round(r) == m), "{m:?} changes between rounds");
         }
         assert!(FocusMethod::Cascade.uses_network() && !FocusMethod::Geometric.uses_network());
+    }
+
+    /// A focusing network that sees nothing (an unusual part, say).
+    struct Blind;
+
+    impl Focuser for Blind {
+        fn name(&self) -> &'static str {
+            "blind"
+        }
+        fn focus(&self, _: &SceneData, _: &PreparedModel) -> Vec<Center> {
+            Vec::new()
+        }
+    }
+
+    #[test]
+    fn the_cascade_still_votes_when_the_network_finds_nothing() {
+        let mesh = crate::synth::shapes::builtin("nut").unwrap();
+        let model = PreparedModel::prepare(&mesh, &crate::model::PrepareParams::default()).unwrap();
+        let scan = PointCloud::new(crate::synth::scene::quick_scene(&mesh, 4, 3).scan.points);
+        let pipeline = Pipeline { learned_focuser: Some(Box::new(Blind)), ..Pipeline::geometric() };
+        let found = |focus| {
+            let opts = RegisterOptions { focus, ..RegisterOptions::default() };
+            pipeline.register(&scan, &model, &opts).unwrap().instances.len()
+        };
+        assert_eq!(found(FocusMethod::Learned), 0);
+        let (cascade, geometric) = (found(FocusMethod::Cascade), found(FocusMethod::Geometric));
+        assert!(cascade >= 2, "the cascade found {cascade} (point-pair voting alone {geometric})");
     }
 }
