@@ -91,6 +91,7 @@ fn geometric_pipeline_finds_the_parts_in_synthetic_bins() {
     let tmp = tempfile::tempdir().unwrap();
     for (part, seed) in [("nut", 7), ("tee", 7), ("screw", 11)] {
         let summary = synth_and_bench(tmp.path(), part, seed, "geometric");
+        assert_eq!(summary["stages"]["focus"], "Geometric");
         scores(&summary, part);
         let center_recall = summary["centers"]["MR"].as_f64().unwrap();
         assert!(center_recall >= 0.8, "{part}: focusing center recall {center_recall:.3}");
@@ -103,6 +104,9 @@ fn geometric_pipeline_finds_the_parts_in_synthetic_bins() {
 fn the_default_cascade_finds_the_parts_in_synthetic_bins() {
     let tmp = tempfile::tempdir().unwrap();
     for (part, seed) in [("nut", 7), ("tee", 7), ("screw", 11)] {
-        scores(&synth_and_bench(tmp.path(), part, seed, "auto"), &format!("{part} (auto)"));
+        let summary = synth_and_bench(tmp.path(), part, seed, "auto");
+        // The shipped network loaded: auto did not fall back to voting alone.
+        assert_eq!(summary["stages"]["focus"], "Cascade", "{}", summary["stages"]);
+        scores(&summary, &format!("{part} (auto)"));
     }
 }

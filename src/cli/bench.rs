@@ -162,6 +162,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "time_ms": {"median": q(0.5), "p90": q(0.9), "max": q(1.0)},
         "mean_points": mean_points,
         "per_scene_ms": runs.iter().map(|r| (r.name.clone(), r.total_ms)).collect::<BTreeMap<_, _>>(),
+        // What ran, after `auto` and any fallback for a network that did not load.
+        "stages": {
+            "focus": format!("{:?}", options.focus),
+            "matching": format!("{:?}", options.matching),
+            "rounds": options.rounds,
+            "gt_centers": args.gt_centers,
+        },
     });
     // Scoring, if the set has ground truth.
     let has_truth = set.scenes.iter().any(|e| e.read_gt().map(|g| !g.instances.is_empty()).unwrap_or(false));
