@@ -53,6 +53,28 @@ def losses(net, s, tcfg):
     return total, {"circle": circ.item(), "offset_l1": l1.item(), "offset_dir": direction.item(), "objectness": bce.item()}
 
 
+def resume(path, net, opt):
+    """Loads the checkpoint at `path` into `net` and `opt` (weights, optimiser, both RNGs) and
+    returns its step; 0 when there is none. Restoring the RNGs makes a run done in pieces
+    draw the same samples as one done at once."""
+    if not os.path.exists(path):
+        return 0
+    ck = torch.load(path, weights_only=False)
+    net.load_state_dict(ck["net"])
+    opt.load_state_dict(ck["opt"])
+    random.setstate(ck["py_rng"])
+    torch.set_rng_state(ck["torch_rng"])
+    print(f"resumed at step {ck['step']}")
+    return ck["step"]
+
+
+def save_checkpoint(path, net, opt, step, cfg):
+    """Writes what `resume` reads, atomically (a killed run leaves the previous checkpoint)."""
+    torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "step": step, "py_rng": random.getstate(),
+                "torch_rng": torch.get_rng_state(), "config": cfg}, path + ".tmp")
+    os.replace(path + ".tmp", path)
+
+
 def train_step(net, opt, loss_fn, s, tcfg, step, acc):
     """One Adam step on sample s at the learning rate decayed to `step`; appends the loss and its
     parts to acc. Shared by the focusing and the matching training. Returns the learning rate."""
@@ -108,15 +130,7 @@ def main():
     net = FocusNet(cfg)
     opt = torch.optim.Adam(net.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     ckpt_path = os.path.join(a.work, "last.pt")
-    step = 0
-    if os.path.exists(ckpt_path):
-        ck = torch.load(ckpt_path, weights_only=False)
-        net.load_state_dict(ck["net"])
-        opt.load_state_dict(ck["opt"])
-        step = ck["step"]
-        random.setstate(ck["py_rng"])
-        torch.set_rng_state(ck["torch_rng"])
-        print(f"resumed at step {step}")
+    step = resume(ckpt_path, net, opt)
     curve = os.path.join(a.work, "training_curve.csv")
     fields = ["step", "lr", "loss", "circle", "offset_l1", "offset_dir", "objectness", "val_recall", "val_precision",
               "seconds"]
@@ -154,9 +168,7 @@ def main():
                   f"dir {row['offset_dir']:.3f} obj {row['objectness']:.3f} ({time.time() - t0:.0f} s)", flush=True)
             acc = {}
         if step % tcfg["ckpt_every"] == 0 or step == a.steps:
-            torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "step": step, "py_rng": random.getstate(),
-                        "torch_rng": torch.get_rng_state(), "config": cfg}, ckpt_path + ".tmp")
-            os.replace(ckpt_path + ".tmp", ckpt_path)
+            save_checkpoint(ckpt_path, net, opt, step, cfg)
 
 
 if __name__ == "__main__":

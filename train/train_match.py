@@ -30,7 +30,7 @@ import config
 from data import load_branch, load_optional, sample_dirs
 from matchnet import OUTPUTS, MatchNet, net_config
 from postprocess_match import pose_errors, run as postprocess_run
-from train import circle_loss, train_step
+from train import circle_loss, resume, save_checkpoint, train_step
 
 
 def pairwise(a, b):
@@ -200,15 +200,7 @@ def main():
     net = MatchNet(cfg)
     opt = torch.optim.Adam(net.parameters(), lr=tr["lr"], weight_decay=tr["weight_decay"])
     ckpt_path = os.path.join(a.work, "last.pt")
-    step = 0
-    if os.path.exists(ckpt_path):
-        ck = torch.load(ckpt_path, weights_only=False)
-        net.load_state_dict(ck["net"])
-        opt.load_state_dict(ck["opt"])
-        step = ck["step"]
-        random.setstate(ck["py_rng"])
-        torch.set_rng_state(ck["torch_rng"])
-        print(f"resumed at step {step}")
+    step = resume(ckpt_path, net, opt)
     curve = os.path.join(a.work, "training_curve.csv")
     if not os.path.exists(curve):
         with open(curve, "w", newline="") as f:
@@ -257,9 +249,7 @@ def main():
                   f" alpha {net.alpha.item():.3f} ({time.time() - t0:.0f} s)", flush=True)
             acc = {}
         if step % tr["ckpt_every"] == 0 or step == a.steps:
-            torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "step": step, "py_rng": random.getstate(),
-                        "torch_rng": torch.get_rng_state(), "config": cfg}, ckpt_path + ".tmp")
-            os.replace(ckpt_path + ".tmp", ckpt_path)
+            save_checkpoint(ckpt_path, net, opt, step, cfg)
 
 
 if __name__ == "__main__":
