@@ -11,7 +11,9 @@ use serde::{Deserialize, Serialize};
 use super::config::FocusNetConfig;
 use super::match_inputs::MatchSide;
 use super::match_post::{MatchOutputs, MatchPostParams};
-use super::runtime::{LearnedError, SessionPool, branch_values, extract, flat_points, load_graphs, view};
+use super::runtime::{
+    LearnedError, SessionPool, branch_values, ensure_same_network, extract, flat_points, load_graphs, view,
+};
 
 /// `models/match/config.json`: the input pre-processing (the focusing network's settings
 /// format) and the post-processing.
@@ -133,12 +135,7 @@ impl MatchNetwork {
         crop: &MatchSide,
         model: &MatchModelFeatures,
     ) -> Result<MatchOutputs, LearnedError> {
-        if model.network != self.id {
-            return Err(LearnedError::StaleFeatures {
-                found: model.network.clone(),
-                expected: self.id.clone(),
-            });
-        }
+        ensure_same_network(&model.network, &self.id)?;
         let inp = &crop.inputs;
         let (n1, n2) = (inp.levels[1].len(), inp.nodes().len());
         let (m1, m2) = (model.num_fine(), model.num_nodes());

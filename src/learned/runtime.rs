@@ -29,6 +29,15 @@ pub enum LearnedError {
     StaleFeatures { found: String, expected: String },
 }
 
+/// Model features from network `found` may only be used by network `expected`: features of
+/// another network have the right shapes and silently wrong values.
+pub(crate) fn ensure_same_network(found: &str, expected: &str) -> Result<(), LearnedError> {
+    if found == expected {
+        return Ok(());
+    }
+    Err(LearnedError::StaleFeatures { found: found.to_string(), expected: expected.to_string() })
+}
+
 static ENV: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
 
 /// Where the ONNX Runtime library is looked for.
@@ -267,12 +276,7 @@ impl FocusNetwork {
         inp: &NetInputs,
         model: &ModelFeatures,
     ) -> Result<SceneOutputs, LearnedError> {
-        if model.network != self.id {
-            return Err(LearnedError::StaleFeatures {
-                found: model.network.clone(),
-                expected: self.id.clone(),
-            });
-        }
+        ensure_same_network(&model.network, &self.id)?;
         let n = inp.nodes().len();
         let g = &inp.graph;
         let geodesic = g
