@@ -132,14 +132,18 @@ class Encoder(nn.Module):
         self.b2s = ResnetB(w1, w2, r[1], s[1], True)
         self.b2 = ResnetB(w2, w2, r[2], s[2], False)
 
-    def forward(self, p0, p1, p2, n0, n1, n2, pool1, pool2):
+    def levels(self, p0, p1, p2, n0, n1, n2, pool1, pool2):
+        """Features at levels 1 and 2: (f1 [n1, w1], f2 [n2, w2])."""
         f = torch.ones_like(p0[:, :1])
         f = F.leaky_relu(self.simple_norm(self.simple(p0, p0, n0, f)), 0.1)
         f = self.b0(p0, p0, n0, f)
         f = self.b1s(p1, p0, pool1, f)
-        f = self.b1(p1, p1, n1, f)
-        f = self.b2s(p2, p1, pool2, f)
-        return self.b2(p2, p2, n2, f)
+        f1 = self.b1(p1, p1, n1, f)
+        f = self.b2s(p2, p1, pool2, f1)
+        return f1, self.b2(p2, p2, n2, f)
+
+    def forward(self, p0, p1, p2, n0, n1, n2, pool1, pool2):
+        return self.levels(p0, p1, p2, n0, n1, n2, pool1, pool2)[1]
 
 
 def sinusoid(x, d):

@@ -32,14 +32,7 @@ from focusnet import (CrossAttention, Encoder, GeometricEmbedding, RpeSelfAttent
 class LevelEncoder(Encoder):
     """focusnet.Encoder that also returns the level-1 features: (f1 [n1, w1], f2 [n2, w2])."""
 
-    def forward(self, p0, p1, p2, n0, n1, n2, pool1, pool2):
-        f = torch.ones_like(p0[:, :1])
-        f = F.leaky_relu(self.simple_norm(self.simple(p0, p0, n0, f)), 0.1)
-        f = self.b0(p0, p0, n0, f)
-        f = self.b1s(p1, p0, pool1, f)
-        f1 = self.b1(p1, p1, n1, f)
-        f = self.b2s(p2, p1, pool2, f1)
-        return f1, self.b2(p2, p2, n2, f)
+    forward = Encoder.levels
 
 
 class MaskHead(nn.Module):
