@@ -42,19 +42,19 @@ pub enum Masks {
 }
 
 impl Method {
-    /// The stages asked for: the service's [`StageMethod`], or for `auto` the best measured ones.
+    /// The stages asked for: the service's [`StageMethod`] of the same name, or for `auto` the
+    /// best measured ones.
     fn stages(self) -> (FocusMethod, MatchMethod) {
-        let m = match self {
-            Method::Geometric => StageMethod::Geometric,
-            Method::Learned => StageMethod::LearnedFocusing,
-            Method::LearnedMatching => StageMethod::LearnedMatching,
-            Method::LearnedFull => StageMethod::LearnedFull,
-            Method::Masked => StageMethod::Masked,
-            Method::LearnedMasked => StageMethod::LearnedMasked,
-            Method::Cascade => StageMethod::Cascade,
-            Method::Auto => return (AUTO_FOCUS, AUTO_MATCH),
-        };
-        m.stages()
+        match self.stage_method() {
+            Some(m) => m.stages(),
+            None => (AUTO_FOCUS, AUTO_MATCH),
+        }
+    }
+
+    /// The pipeline's method with this value's name; `None` for `auto`.
+    fn stage_method(self) -> Option<StageMethod> {
+        let value = self.to_possible_value()?;
+        StageMethod::from_name(value.get_name())
     }
 }
 
@@ -173,5 +173,18 @@ impl RegisterArgs {
             rounds: self.rounds,
             ..RegisterOptions::default()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_cli_method_but_auto_is_a_pipeline_method_of_the_same_name() {
+        for m in Method::value_variants() {
+            assert_eq!(m.stage_method().is_none(), *m == Method::Auto, "{m:?}");
+        }
+        assert_eq!(Method::value_variants().len(), StageMethod::ALL.len() + 1);
     }
 }

@@ -73,6 +73,33 @@ pub enum Method {
 }
 
 impl Method {
+    pub const ALL: [Method; 7] = [
+        Method::Geometric,
+        Method::LearnedFocusing,
+        Method::LearnedMatching,
+        Method::LearnedFull,
+        Method::Masked,
+        Method::LearnedMasked,
+        Method::Cascade,
+    ];
+
+    /// The name HTTP's `?method=` and the CLI's `--method` use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Geometric => "geometric",
+            Method::LearnedFocusing => "learned",
+            Method::LearnedMatching => "learned-matching",
+            Method::LearnedFull => "learned-full",
+            Method::Masked => "masked",
+            Method::LearnedMasked => "learned-masked",
+            Method::Cascade => "cascade",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Method> {
+        Method::ALL.into_iter().find(|m| m.name() == name)
+    }
+
     pub fn stages(self) -> (FocusMethod, MatchMethod) {
         match self {
             Method::Geometric => (FocusMethod::Geometric, MatchMethod::Geometric),

@@ -271,18 +271,10 @@ async fn register(
         };
         let method = match q.method.as_deref() {
             None | Some("auto") => None,
-            Some("geometric") => Some(StageMethod::Geometric),
-            Some("learned") => Some(StageMethod::LearnedFocusing),
-            Some("learned-matching") => Some(StageMethod::LearnedMatching),
-            Some("learned-full") => Some(StageMethod::LearnedFull),
-            Some("masked") => Some(StageMethod::Masked),
-            Some("learned-masked") => Some(StageMethod::LearnedMasked),
-            Some("cascade") => Some(StageMethod::Cascade),
-            Some(other) => {
-                return Err(ServiceError::InvalidArgument(format!(
-                    "method '{other}': use geometric, learned, learned-matching, learned-full, masked, learned-masked, cascade or auto"
-                )));
-            }
+            Some(name) => Some(StageMethod::from_name(name).ok_or_else(|| {
+                let names: Vec<&str> = StageMethod::ALL.iter().map(|m| m.name()).collect();
+                ServiceError::InvalidArgument(format!("method '{name}': use {} or auto", names.join(", ")))
+            })?),
         };
         let call = RegisterCall {
             model_id: id,
