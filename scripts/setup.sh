@@ -2,7 +2,9 @@
 # Installs what focusreg needs beyond the Rust toolchain, idempotently:
 #   * the ONNX Runtime shared library (from the PyPI wheel onnxruntime==$ORT_VERSION; only the .so
 #     is extracted into .ort/lib, no Python is needed at run time);
-#   * protoc is not needed: the build uses the vendored binary of the protoc-bin-vendored crate;
+#   * protoc is not needed: build.rs compiles proto/ with protox (pure Rust);
+#   * PostgreSQL from apt, started on loopback with the user and database of the shared-registry
+#     tests (as root);
 #   * for the viewer's browser test (tests/viewer_browser.rs): Debian chromium + chromium-driver
 #     (apt, as root or through sudo) and playwright-core (npm ci from tests/browser/package-lock.json).
 #   * a C++ compiler for fuzz/run.sh (libfuzzer-sys builds libFuzzer from source), from apt when
