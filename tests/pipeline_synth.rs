@@ -95,6 +95,16 @@ fn geometric_pipeline_finds_the_parts_in_synthetic_bins() {
         scores(&summary, part);
         let center_recall = summary["centers"]["MR"].as_f64().unwrap();
         assert!(center_recall >= 0.8, "{part}: focusing center recall {center_recall:.3}");
+        // The looser hit radii, then the reference code's criterion, each with its figures.
+        let sweep = summary["centers_sweep"].as_array().unwrap();
+        let hits: Vec<&str> = sweep.iter().map(|s| s["hit"].as_str().unwrap()).collect();
+        assert_eq!(hits, ["0.25 x radius", "0.5 x radius", "1 x radius", "reference code"]);
+        for s in sweep {
+            let (r, p) = (s["MR"].as_f64().unwrap(), s["MP"].as_f64().unwrap());
+            assert!((0.0..=1.0).contains(&r) && (0.0..=1.0).contains(&p), "{part}: {s}");
+        }
+        // The reference criterion is looser than one radius for parts of this size.
+        assert!(sweep[3]["MR"].as_f64().unwrap() >= center_recall, "{part}: {sweep:?}");
     }
 }
 

@@ -20,7 +20,7 @@ use focusreg::geometry::transform::pose_from_row_major;
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::scene::SceneData;
 use focusreg::pipeline::{FocusMethod, RegisterOptions};
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
@@ -180,7 +180,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let report = evaluate_set(&scored, &args.pred_out, &EvalOptions::default())?;
         println!("{report}");
         summary["eval"] = report.to_json();
-        let centers = center_scores(&scored, &runs, &models)?;
+        let truths = center_truths(&scored, &runs, &models)?;
+        let score_at = |hit: &dyn Fn(&PreparedModel) -> f64| -> Vec<CenterScore> {
+            runs.iter()
+                .zip(&truths)
+                .map(|(r, t)| score_centers(&r.centers, t, hit(&models[&r.object])))
+                .collect()
+        };
+        let centers = score_at(&|m| CENTER_HIT_FRACTION * m.radius);
         println!("{:28} {:>6} {:>7} {:>7} {:>9}", "focusing (centers)", "scenes", "MR", "MP", "RMSE mm");
         let mut by_object: BTreeMap<&str, Vec<CenterScore>> = BTreeMap::new();
         for (r, s) in runs.iter().zip(&centers) {
@@ -196,6 +203,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         let (mr, mp, rmse) = summarise(&centers);
         summary["centers"] = serde_json::json!({"MR": mr, "MP": mp, "RMSE_m": rmse});
+        // How far off the centers are: the same measure with looser hit radii, and with the
+        // criterion the reference code's focusing diagnostic really applies (see
+        // `reference_code_hit_radius`), which is what the paper's Table 3 figures were
+        // measured with.
+        let mut sweep = Vec::new();
+        println!("{:28} {:>7} {:>7} {:>9}", "centers, hit radius", "MR", "MP", "RMSE mm");
+        for (label, s) in CENTER_SWEEP
+            .iter()
+            .map(|&f| (format!("{f} x radius"), score_at(&|m| f * m.radius)))
+            .chain([("reference code".to_string(), score_at(&|m| reference_code_hit_radius(&m.extents)))])
+        {
+            let (mr, mp, rmse) = summarise(&s);
+            println!("{:28} {:>7.2} {:>7.2} {:>9.2}", label, 100.0 * mr, 100.0 * mp, 1e3 * rmse);
+            sweep.push(serde_json::json!({"hit": label, "MR": mr, "MP": mp, "RMSE_m": rmse}));
+        }
+        summary["centers_sweep"] = serde_json::Value::Array(sweep);
     }
     if let Some(p) = &args.json {
         std::fs::write(p, serde_json::to_string_pretty(&summary)? + "\n")?;
@@ -203,28 +226,42 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Center recall / precision of the focusing stage per scene (hit: within 0.1 x model radius).
-fn center_scores(
+/// The paper's hit radius for a center, as a fraction of the instance radius.
+const CENTER_HIT_FRACTION: f64 = 0.1;
+/// Looser hit radii reported beside it, to show how far off the centers are.
+const CENTER_SWEEP: [f64; 3] = [0.25, 0.5, 1.0];
+
+/// The reference code's focusing diagnostic counts a hit when the *squared* distance in metres
+/// is below 0.1 x the model's half-diagonal, i.e. within sqrt(0.1 x half-diagonal): about 2.6
+/// radii for a 30 mm part. The paper's text says 0.1 x radius.
+fn reference_code_hit_radius(extents: &Vector3<f64>) -> f64 {
+    (0.1 * extents.norm() / 2.0).sqrt()
+}
+
+/// A true center and whether it counts as a target (visible enough).
+type TrueCenter = (Point3<f64>, bool);
+
+/// The true centers of every scored scene: `(position, counts as a target)`, with the same
+/// visibility rule as the pose evaluator.
+fn center_truths(
     set: &BenchSet,
     runs: &[SceneRun],
     models: &BTreeMap<String, PreparedModel>,
-) -> anyhow::Result<Vec<CenterScore>> {
+) -> anyhow::Result<Vec<Vec<TrueCenter>>> {
     let opts = EvalOptions::default();
     runs.iter()
         .map(|r| {
             let entry = set.scenes.iter().find(|e| e.name == r.name).context("scene vanished")?;
             let gt = entry.read_gt()?;
             let model = &models[&r.object];
-            let truth: Vec<(Point3<f64>, bool)> = gt
-                .instances
+            gt.instances
                 .iter()
                 .map(|i| {
                     let pose =
                         pose_from_row_major(&i.pose).with_context(|| format!("GT pose in {}", r.name))?;
                     Ok((pose * model.center, i.visib_fract >= opts.min_visib))
                 })
-                .collect::<anyhow::Result<_>>()?;
-            Ok(score_centers(&r.centers, &truth, 0.1 * model.radius))
+                .collect()
         })
         .collect()
 }
@@ -240,5 +277,19 @@ impl Focuser for OracleCenters {
 
     fn focus(&self, _scene: &SceneData, _model: &PreparedModel) -> Vec<Center> {
         self.0.lock().expect("oracle lock").clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_reference_code_criterion_is_far_looser_than_a_tenth_of_the_radius() {
+        // A 30 mm cube: half-diagonal 26 mm, so the hit radius is sqrt(0.0026 m^2) = 51 mm,
+        // twice the part's own radius, against 2.6 mm for 0.1 x radius.
+        let r = reference_code_hit_radius(&Vector3::new(0.03, 0.03, 0.03));
+        assert!((r - (0.1f64 * 0.03 * 3f64.sqrt() / 2.0).sqrt()).abs() < 1e-12);
+        assert!((r - 0.051).abs() < 1e-3, "{r}");
     }
 }
