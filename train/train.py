@@ -55,23 +55,24 @@ def losses(net, s, tcfg):
 
 def resume(path, net, opt):
     """Loads the checkpoint at `path` into `net` and `opt` (weights, optimiser, both RNGs) and
-    returns its step; 0 when there is none. Restoring the RNGs makes a run done in pieces
-    draw the same samples as one done at once."""
+    returns its step and the rest of the epoch's sample order; (0, []) when there is none.
+    Restoring the RNGs and the order makes a run done in pieces draw the same samples as one
+    done at once (checkpoints from before the order was saved start a fresh epoch)."""
     if not os.path.exists(path):
-        return 0
+        return 0, []
     ck = torch.load(path, weights_only=False)
     net.load_state_dict(ck["net"])
     opt.load_state_dict(ck["opt"])
     random.setstate(ck["py_rng"])
     torch.set_rng_state(ck["torch_rng"])
     print(f"resumed at step {ck['step']}")
-    return ck["step"]
+    return ck["step"], list(ck.get("order", []))
 
 
-def save_checkpoint(path, net, opt, step, cfg):
+def save_checkpoint(path, net, opt, step, cfg, order):
     """Writes what `resume` reads, atomically (a killed run leaves the previous checkpoint)."""
     torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "step": step, "py_rng": random.getstate(),
-                "torch_rng": torch.get_rng_state(), "config": cfg}, path + ".tmp")
+                "torch_rng": torch.get_rng_state(), "config": cfg, "order": list(order)}, path + ".tmp")
     os.replace(path + ".tmp", path)
 
 
@@ -130,14 +131,13 @@ def main():
     net = FocusNet(cfg)
     opt = torch.optim.Adam(net.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     ckpt_path = os.path.join(a.work, "last.pt")
-    step = resume(ckpt_path, net, opt)
+    step, order = resume(ckpt_path, net, opt)
     curve = os.path.join(a.work, "training_curve.csv")
     fields = ["step", "lr", "loss", "circle", "offset_l1", "offset_dir", "objectness", "val_recall", "val_precision",
               "seconds"]
     if not os.path.exists(curve):
         with open(curve, "w", newline="") as f:
             csv.writer(f).writerow(fields)
-    order = []
     acc = {}
     t0 = time.time()
     net.train()
@@ -168,7 +168,7 @@ def main():
                   f"dir {row['offset_dir']:.3f} obj {row['objectness']:.3f} ({time.time() - t0:.0f} s)", flush=True)
             acc = {}
         if step % tcfg["ckpt_every"] == 0 or step == a.steps:
-            save_checkpoint(ckpt_path, net, opt, step, cfg)
+            save_checkpoint(ckpt_path, net, opt, step, cfg, order)
 
 
 if __name__ == "__main__":

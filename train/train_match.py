@@ -200,12 +200,11 @@ def main():
     net = MatchNet(cfg)
     opt = torch.optim.Adam(net.parameters(), lr=tr["lr"], weight_decay=tr["weight_decay"])
     ckpt_path = os.path.join(a.work, "last.pt")
-    step = resume(ckpt_path, net, opt)
+    step, order = resume(ckpt_path, net, opt)
     curve = os.path.join(a.work, "training_curve.csv")
     if not os.path.exists(curve):
         with open(curve, "w", newline="") as f:
             csv.writer(f).writerow(FIELDS)
-    order = []
     acc = {}
     t0 = time.time()
     net.train()
@@ -249,7 +248,7 @@ def main():
                   f" alpha {net.alpha.item():.3f} ({time.time() - t0:.0f} s)", flush=True)
             acc = {}
         if step % tr["ckpt_every"] == 0 or step == a.steps:
-            save_checkpoint(ckpt_path, net, opt, step, cfg)
+            save_checkpoint(ckpt_path, net, opt, step, cfg, order)
 
 
 if __name__ == "__main__":
