@@ -19,6 +19,7 @@ PREPROCESS = {
     "objectness_logit": 1.0,
     "dbscan_eps": 0.08,
     "dbscan_min_samples": 4,
+    "center_suppression": 0.3,  # chosen on the validation objects (BENCHMARKS.md section 8)
 }
 
 NETWORK = {
@@ -35,7 +36,7 @@ TRAIN = {
     "lr": 1e-3,
     "lr_decay_per_1k": 0.8,
     "weight_decay": 1e-6,
-    "steps": 5000,
+    "steps": 12000,
     "grad_clip": 5.0,
     "loss_weights": {"circle": 1.0, "offset_l1": 5.0, "offset_dir": 1.0, "objectness": 5.0},
     "circle": {"pos_margin": 0.1, "neg_margin": 1.4, "pos_optimal": 0.1, "neg_optimal": 1.4, "log_scale": 24.0},

@@ -90,7 +90,8 @@ def main():
     export(net, sample, a.out)
     meta = dict(config.PREPROCESS)
     meta["network"] = config.NETWORK
-    meta["training"] = {"steps": ck["step"], **{k: v for k, v in config.TRAIN.items() if k != "loss_weights"},
+    # The steps the checkpoint really ran (not the configured target, which a stopped run misses).
+    meta["training"] = {**{k: v for k, v in config.TRAIN.items() if k != "loss_weights"}, "steps": ck["step"],
                         "loss_weights": config.TRAIN["loss_weights"]}
     with open(os.path.join(a.out, "config.json"), "w") as f:
         json.dump(meta, f, indent=1)

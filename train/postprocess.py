@@ -1,5 +1,6 @@
 """Inference post-processing, mirrored exactly by src/learned/focuser.rs: shift object nodes by
-their offsets, DBSCAN (scikit-learn conventions, scan by index), mean per cluster."""
+their offsets, DBSCAN (scikit-learn conventions, scan by index), mean per cluster, then drop
+centers near a stronger one."""
 import numpy as np
 
 
@@ -40,7 +41,14 @@ def centers_from(nodes, objectness, offset, cfg):
         centers.append(shifted[m].mean(0))
         scores.append(prob[m].sum())
     order = np.argsort(-np.array(scores), kind="stable") if scores else np.zeros(0, dtype=np.int64)
-    return np.array(centers, dtype=np.float32).reshape(-1, 3)[order], np.array(scores, dtype=np.float32)[order]
+    centers = np.array(centers, dtype=np.float32).reshape(-1, 3)[order]
+    scores = np.array(scores, dtype=np.float32)[order]
+    # A center closer than center_suppression to a stronger one is a second cluster on one part.
+    kept = []
+    for i in range(len(centers)):
+        if all(np.linalg.norm(centers[i] - centers[j]) >= cfg.get("center_suppression", 0.0) for j in kept):
+            kept.append(i)
+    return centers[kept], scores[kept]
 
 
 def center_scores(pred, scores, gt, radius):

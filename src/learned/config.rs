@@ -42,6 +42,11 @@ pub struct FocusNetConfig {
     /// DBSCAN on the shifted nodes: radius in diameters, and the fewest nodes per center.
     pub dbscan_eps: f32,
     pub dbscan_min_samples: usize,
+    /// A center closer than this (diameters) to a stronger one is dropped: a second cluster on
+    /// one part, which would only cost a second matching. 0 keeps every cluster (configs
+    /// written before this setting existed).
+    #[serde(default)]
+    pub center_suppression: f32,
 }
 
 impl Default for FocusNetConfig {
@@ -64,6 +69,7 @@ impl Default for FocusNetConfig {
             objectness_logit: 1.0,
             dbscan_eps: 0.08,
             dbscan_min_samples: 4,
+            center_suppression: 0.3,
         }
     }
 }
@@ -97,6 +103,9 @@ impl FocusNetConfig {
             [self.voxel_l0, self.conv_radius, self.geodesic_edge, self.geodesic_cap, self.dbscan_eps];
         if positive.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
             return Err("lengths must be finite and positive".into());
+        }
+        if !(self.center_suppression.is_finite() && self.center_suppression >= 0.0) {
+            return Err("center_suppression must be finite and not negative".into());
         }
         if self.knn < 2 || self.angle_k == 0 || self.angle_k >= self.knn || self.d_model == 0 {
             return Err("knn >= 2, 0 < angle_k < knn and d_model > 0 required".into());

@@ -77,7 +77,18 @@ pub fn centers_from(
         .collect();
     // Stable: equal scores keep cluster order, as numpy's stable argsort.
     centers.sort_by(|a, b| b.1.total_cmp(&a.1));
-    centers
+    suppress_near(centers, cfg.center_suppression)
+}
+
+/// Keeps, strongest first, each center that lies at least `min_dist` from every kept one.
+fn suppress_near(centers: Vec<(Point3<f32>, f32)>, min_dist: f32) -> Vec<(Point3<f32>, f32)> {
+    let mut kept: Vec<(Point3<f32>, f32)> = Vec::with_capacity(centers.len());
+    for c in centers {
+        if kept.iter().all(|k| (k.0 - c.0).norm() >= min_dist) {
+            kept.push(c);
+        }
+    }
+    kept
 }
 
 /// Learned focusing, falling back to point-pair focusing if inference fails (logged), so that
@@ -129,5 +140,21 @@ impl Focuser for LearnedFocuser {
                 self.fallback.focus(scene, model)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_center_near_a_stronger_one_is_dropped() {
+        let p = |x: f32| Point3::new(x, 0.0, 0.0);
+        // Sorted strongest first, as centers_from leaves them.
+        let centers = vec![(p(0.0), 9.0), (p(0.2), 5.0), (p(0.35), 4.0), (p(1.0), 1.0)];
+        let kept = suppress_near(centers.clone(), 0.3);
+        // 0.2 is within 0.3 of the strongest; 0.35 is not (it is near 0.2, which was dropped).
+        assert_eq!(kept, vec![(p(0.0), 9.0), (p(0.35), 4.0), (p(1.0), 1.0)]);
+        assert_eq!(suppress_near(centers.clone(), 0.0), centers);
     }
 }
