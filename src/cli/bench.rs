@@ -232,8 +232,8 @@ const CENTER_HIT_FRACTION: f64 = 0.1;
 const CENTER_SWEEP: [f64; 3] = [0.25, 0.5, 1.0];
 
 /// The reference code's focusing diagnostic counts a hit when the *squared* distance in metres
-/// is below 0.1 x the model's half-diagonal, i.e. within sqrt(0.1 x half-diagonal): about 2.6
-/// radii for a 30 mm part. The paper's text says 0.1 x radius.
+/// is below 0.1 x the model's half-diagonal, i.e. within sqrt(0.1 x half-diagonal): 51 mm, about
+/// two radii, for a 30 mm cube. The paper's text says 0.1 x radius.
 fn reference_code_hit_radius(extents: &Vector3<f64>) -> f64 {
     (0.1 * extents.norm() / 2.0).sqrt()
 }
