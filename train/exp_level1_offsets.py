@@ -21,7 +21,7 @@ import torch.nn.functional as F
 import config
 from data import load_all
 from focusnet import FocusNet
-from postprocess import center_scores, centers_from, dbscan
+from postprocess import center_scores, centers_from
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--data", required=True, help="folder with train/ and val/ sample folders")
@@ -84,21 +84,6 @@ for step in range(steps):
     if step % 250 == 0:
         print(f"step {step} loss {loss.item():.4f} l1 {(pr - gt).abs().sum(-1).mean().item():.4f} ({time.time()-t0:.0f} s)", flush=True)
 
-def centers_l1(p1, keep, shifted, prob, eps, ms, sup):
-    pts = shifted[keep]; pr = prob[keep]
-    labels, k = dbscan(pts, eps, ms)
-    cs, sc = [], []
-    for c in range(k):
-        mm = labels == c
-        cs.append(pts[mm].mean(0)); sc.append(pr[mm].sum())
-    order = np.argsort(-np.array(sc), kind="stable") if sc else np.zeros(0, dtype=np.int64)
-    cs = np.array(cs, dtype=np.float32).reshape(-1, 3)[order]; sc = np.array(sc)[order]
-    kept = []
-    for i in range(len(cs)):
-        if all(np.linalg.norm(cs[i] - cs[j]) >= sup for j in kept):
-            kept.append(i)
-    return cs[kept], sc[kept]
-
 outs = []
 head.eval()
 with torch.no_grad():
@@ -123,8 +108,7 @@ print("node head (shipped post-processing):", score(lambda o: centers_from(o[0],
 for eps in (0.04, 0.06, 0.08):
     for ms in (4, 8, 16):
         def fn(o, eps=eps, ms=ms):
+            # Level-1 points vote like superpoints, with their superpoint's objectness.
             nodes, obj, off, p1, o1, near, gt = o
-            keep = obj[near] > cfg["objectness_logit"]
-            prob = 1 / (1 + np.exp(-obj[near]))
-            return centers_l1(p1, keep, p1 + o1, prob, eps, ms, cfg["center_suppression"])
+            return centers_from(p1, obj[near], o1, dict(cfg, dbscan_eps=eps, dbscan_min_samples=ms))
         print(f"level-1 head eps {eps} min {ms}:", score(fn), flush=True)
