@@ -116,3 +116,25 @@ impl FocusNetConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_config_is_the_default_and_older_configs_keep_every_center() {
+        let shipped =
+            std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/models/focus/config.json")).unwrap();
+        let cfg: FocusNetConfig = serde_json::from_slice(&shipped).unwrap();
+        assert_eq!(cfg, FocusNetConfig::default());
+        assert!(cfg.validate().is_ok());
+        // A config written before center suppression existed: the field is absent, so off.
+        let mut old: serde_json::Value = serde_json::from_slice(&shipped).unwrap();
+        old.as_object_mut().unwrap().remove("center_suppression");
+        let old: FocusNetConfig = serde_json::from_value(old).unwrap();
+        assert_eq!(old.center_suppression, 0.0);
+        assert!(old.validate().is_ok());
+        let bad = FocusNetConfig { center_suppression: -0.1, ..FocusNetConfig::default() };
+        assert!(bad.validate().unwrap_err().contains("center_suppression"));
+    }
+}
