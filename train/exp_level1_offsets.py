@@ -13,7 +13,6 @@ import os
 import random
 import time
 
-import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -21,7 +20,7 @@ import torch.nn.functional as F
 import config
 from data import load_all
 from focusnet import FocusNet
-from postprocess import center_scores, centers_from
+from postprocess import centers_from, recall_precision, visible_centers
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--data", required=True, help="folder with train/ and val/ sample folders")
@@ -90,20 +89,11 @@ with torch.no_grad():
     for s in val:
         obj, off, f1, fup, near, rel = forward(s)
         o1 = head(f1, fup, rel)
-        inst = s["node_instance"].numpy()
-        counts = np.bincount(inst[inst >= 0], minlength=len(s["centers"]))
         outs.append((s["scene"]["points_2"].numpy(), obj.numpy(), off.numpy(), s["scene"]["points_1"].numpy(),
-                     o1.numpy(), near.numpy(), s["centers"].numpy()[counts >= 3]))
+                     o1.numpy(), near.numpy(), visible_centers(s)))
 def score(fn):
-    res = {}
-    for radius in (0.05, 0.125, 0.5):
-        tp = npred = ngt = 0
-        for o in outs:
-            pred, sc = fn(o)
-            x, y, z = center_scores(pred, sc, o[-1], radius)
-            tp, npred, ngt = tp + x, npred + y, ngt + z
-        res[radius] = (tp / max(ngt, 1), tp / max(npred, 1))
-    return "  ".join(f"R/P@{r} {a:.3f}/{b:.3f}" for r, (a, b) in res.items())
+    found = [(*fn(o), o[-1]) for o in outs]
+    return "  ".join("R/P@{} {:.3f}/{:.3f}".format(r, *recall_precision(found, r)) for r in (0.05, 0.125, 0.5))
 print("node head (shipped post-processing):", score(lambda o: centers_from(o[0], o[1], o[2], cfg)))
 for eps in (0.04, 0.06, 0.08):
     for ms in (4, 8, 16):

@@ -65,3 +65,20 @@ def center_scores(pred, scores, gt, radius):
             used[j] = True
             tp += 1
     return tp, len(pred), len(gt)
+
+
+def visible_centers(sample):
+    """GT centers of the instances that own at least 3 superpoints (visible enough to be found):
+    the targets of every validation figure."""
+    inst = sample["node_instance"].numpy()
+    counts = np.bincount(inst[inst >= 0], minlength=len(sample["centers"]))
+    return sample["centers"].numpy()[counts >= 3]
+
+
+def recall_precision(cases, radius):
+    """Center recall and precision over (pred, scores, gt) cases, pooled over the set."""
+    tp = npred = ngt = 0
+    for pred, scores, gt in cases:
+        a, b, c = center_scores(pred, scores, gt, radius)
+        tp, npred, ngt = tp + a, npred + b, ngt + c
+    return tp / max(ngt, 1), tp / max(npred, 1)

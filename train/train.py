@@ -16,7 +16,7 @@ import torch.nn.functional as F
 import config
 from data import load_all, load_sample, sample_dirs
 from focusnet import FocusNet
-from postprocess import center_scores, centers_from
+from postprocess import centers_from, recall_precision, visible_centers
 
 
 def circle_loss(pos, neg, dist, c):
@@ -95,20 +95,14 @@ def train_step(net, opt, loss_fn, s, tcfg, step, acc):
 @torch.no_grad()
 def validate(net, samples, cfg):
     net.eval()
-    tp = npred = ngt = 0
+    cases = []
     for s in samples:
         layers, _ = net.model_branch(s["model"])
         obj, off, _ = net.scene_branch(s["scene"], layers)
-        nodes = s["scene"]["points_2"].numpy()
-        pred, scores = centers_from(nodes, obj.numpy(), off.numpy(), cfg)
-        # Targets: instances that own at least 3 superpoints (visible enough to be found).
-        counts = np.bincount(s["node_instance"].numpy()[s["node_instance"].numpy() >= 0],
-                             minlength=len(s["centers"]))
-        gt = s["centers"].numpy()[counts >= 3]
-        a, b, c = center_scores(pred, scores, gt, 0.05)
-        tp, npred, ngt = tp + a, npred + b, ngt + c
+        pred, scores = centers_from(s["scene"]["points_2"].numpy(), obj.numpy(), off.numpy(), cfg)
+        cases.append((pred, scores, visible_centers(s)))
     net.train()
-    return tp / max(ngt, 1), tp / max(npred, 1)
+    return recall_precision(cases, 0.05)
 
 
 def main():

@@ -5,13 +5,12 @@ import argparse
 import itertools
 import os
 
-import numpy as np
 import torch
 
 import config
 from data import load_all
 from focusnet import FocusNet
-from postprocess import center_scores, centers_from
+from postprocess import centers_from, recall_precision, visible_centers
 
 
 def main():
@@ -29,19 +28,11 @@ def main():
         for s in load_all(os.path.join(a.data, "val")):
             layers, _ = net.model_branch(s["model"])
             obj, off, _ = net.scene_branch(s["scene"], layers)
-            inst = s["node_instance"].numpy()
-            counts = np.bincount(inst[inst >= 0], minlength=len(s["centers"]))
-            outs.append((s["scene"]["points_2"].numpy(), obj.numpy(), off.numpy(), s["centers"].numpy()[counts >= 3]))
+            outs.append((s["scene"]["points_2"].numpy(), obj.numpy(), off.numpy(), visible_centers(s)))
     for thr, eps, ms in itertools.product([-1.0, 0.0, 1.0], [0.08, 0.12, 0.16, 0.2], [2, 3, 4]):
         c = dict(cfg, objectness_logit=thr, dbscan_eps=eps, dbscan_min_samples=ms)
-        res = {}
-        for radius in (0.05, 0.15):
-            tp = npred = ngt = 0
-            for nodes, obj, off, gt in outs:
-                pred, scores = centers_from(nodes, obj, off, c)
-                x, y, z = center_scores(pred, scores, gt, radius)
-                tp, npred, ngt = tp + x, npred + y, ngt + z
-            res[radius] = (tp / max(ngt, 1), tp / max(npred, 1))
+        found = [(*centers_from(nodes, obj, off, c), gt) for nodes, obj, off, gt in outs]
+        res = {radius: recall_precision(found, radius) for radius in (0.05, 0.15)}
         print(f"thr {thr:+.1f} eps {eps:.2f} min {ms}: R/P@0.05 {res[0.05][0]:.3f}/{res[0.05][1]:.3f}  "
               f"R/P@0.15 {res[0.15][0]:.3f}/{res[0.15][1]:.3f}")
 
