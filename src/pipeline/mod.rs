@@ -48,9 +48,10 @@ pub struct RegisterOptions {
 }
 
 /// What `auto` focusing means where the network is loaded: the stage with the best measured
-/// dev-set MF that is not slower than the geometric pipeline (BENCHMARKS.md section 10). Today
-/// the cascade: learned focusing alone misses instances (MF 91.5) and point-pair voting alone
-/// over-proposes (MF 92.8, slower); the network first and voting on what it left reaches 94.0.
+/// dev-set MF that is not slower than the geometric pipeline (BENCHMARKS.md sections 10, 11).
+/// Today the cascade: learned focusing alone misses instances (MF 91.6) and point-pair voting
+/// alone over-proposes (MF 92.8, slower); the network first and voting on what it left reaches
+/// 94.2.
 pub const AUTO_FOCUS: FocusMethod = FocusMethod::Cascade;
 
 /// A request's choice of stages: the `method` of both APIs and the CLI.
