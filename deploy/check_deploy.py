@@ -69,7 +69,7 @@ for p in dash["panels"]:
     check(p.get("datasource", {}).get("uid") == ds_uid, f"grafana: panel {p['title']} datasource")
     exprs += [t["expr"] for t in p["targets"]]
 titles = " ".join(p["title"].lower() for p in dash["panels"])
-for want in ("latency", "throughput", "queue depth", "batch size", "errors"):
+for want in ("latency", "throughput", "queue depth", "cpu", "errors"):
     check(want in titles, f"grafana: no {want} panel")
 
 # --- k8s CRD-like kinds and the kustomization ---

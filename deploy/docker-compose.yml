@@ -17,7 +17,7 @@ x-focusreg: &focusreg
     FOCUSREG_STORE: postgres://focusreg:focusreg@postgres:5432/focusreg
     FOCUSREG_STORE_POLL_MS: "1000"
     FOCUSREG_WORKERS: "2"
-    FOCUSREG_MAX_BATCH_SIZE: "8"
+    FOCUSREG_READ_TIMEOUT_S: "30"
     FOCUSREG_DRAIN_TIMEOUT_S: "20"
   stop_grace_period: 30s
 

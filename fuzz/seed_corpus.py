@@ -54,6 +54,35 @@ def pcd(data):
     return h.encode() + b"".join(struct.pack("<3f", *p) for p in TRI)
 
 
+def ply_wide(props):
+    """A header of many properties (the probe's quadratic header) or many elements: the
+    caps of cloud/text.rs refuse them with a typed error."""
+    h = "ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+    h += "".join(f"property uchar p{i}\n" for i in range(props))
+    return (h + "end_header\n").encode() + b"\0" * (12 + props)
+
+
+def ply_many_elements(n):
+    h = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+    h += "".join(f"element e{i} 0\n" for i in range(n))
+    return (h + "end_header\n1 2 3\n").encode()
+
+
+def pcd_wide(fields):
+    names = " ".join(["x", "y", "z"] + [f"f{i}" for i in range(fields)])
+    ones = " ".join(["1"] * (fields + 3))
+    fours = " ".join(["4"] * (fields + 3))
+    ts = " ".join(["F"] * (fields + 3))
+    h = f"VERSION 0.7\nFIELDS {names}\nSIZE {fours}\nTYPE {ts}\nCOUNT {ones}\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n"
+    return (h + " ".join(["0"] * (fields + 3)) + "\n").encode()
+
+
+HOSTILE = {
+    "ply": [ply_wide(1000), ply_wide(1100), ply_many_elements(70)],
+    "pcd": [pcd_wide(1000), pcd_wide(1100)],
+}
+
+
 def xyz():
     return "".join("%g %g %g 0 0 1\n" % p for p in TRI).encode() + b"0.5 0.5 0.5 0 0 1\n"
 
@@ -90,15 +119,19 @@ def write(target, files):
 
 def main():
     for fmt, valid in VALID.items():
-        write(f"read_{fmt}", valid + broken(valid[0]) + ([b""] if fmt == "xyz" else []))
+        hostile = HOSTILE.get(fmt, [])
+        write(f"read_{fmt}", valid + broken(valid[0]) + hostile + ([b""] if fmt == "xyz" else []))
     every = [v for vs in VALID.values() for v in vs]
     # read_any / model_upload: the first byte is the format hint (0 = none).
-    write("read_any", [bytes([i % 6]) + v for i, v in enumerate(every)] + [b"\0garbage\xff\xfe"])
+    hostile = [v for vs in HOSTILE.values() for v in vs]
+    write("read_any", [bytes([i % 6]) + v for i, v in enumerate(every)] + [b"\0garbage\xff\xfe"]
+          + [b"\0" + v for v in hostile])
     write("model_upload", [b"\0" + v for v in every] + [b"\x02" + stl_binary()[:90]])
     # scene_request: even first byte = packed float32 xyz, odd = a file.
     nan = xyz_f32()[:12] + struct.pack("<3f", float("nan"), 0, 0)
     write("scene_request", [b"\0" + xyz_f32(), b"\0" + xyz_f32()[:-1], b"\0" + nan, b"\0",
-                            b"\1" + ply_binary("<"), b"\1" + pcd("binary"), b"\1" + xyz(), b"\1" + ply_ascii()[:60]])
+                            b"\1" + ply_binary("<"), b"\1" + pcd("binary"), b"\1" + xyz(), b"\1" + ply_ascii()[:60],
+                            b"\1" + ply_wide(1100)])
 
 
 if __name__ == "__main__":

@@ -120,3 +120,32 @@ elif [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
 else
   echo "setup: no C++ compiler; fuzz/run.sh needs one (apt-get install g++)" >&2
 fi
+
+# Interoperability checkers: promtool (Debian's prometheus package; the service it installs is
+# not started) and openapi-spec-validator in a virtual environment of its own.
+if command -v promtool >/dev/null; then
+  echo "setup: promtool present"
+elif [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+  echo "setup: installing prometheus (apt; for promtool)"
+  apt-get update -qq
+  # policy-rc.d: install without starting the Prometheus service.
+  printf '#!/bin/sh\nexit 101\n' > /usr/sbin/policy-rc.d && chmod +x /usr/sbin/policy-rc.d
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends prometheus >/dev/null
+  rm -f /usr/sbin/policy-rc.d
+else
+  echo "setup: promtool missing (apt-get install prometheus); tests/service_interop.rs needs it" >&2
+fi
+TOOLS="$ROOT/.venv-tools"
+if [ -x "$TOOLS/bin/openapi-spec-validator" ]; then
+  echo "setup: openapi-spec-validator present"
+else
+  if ! python3 -m venv "$TOOLS" 2>/dev/null; then
+    [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null \
+      || { echo "setup: python3-venv is needed (apt-get install python3-venv)" >&2; exit 1; }
+    echo "setup: installing python3-venv (apt)"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv >/dev/null
+    python3 -m venv "$TOOLS"
+  fi
+  echo "setup: installing openapi-spec-validator into .venv-tools"
+  "$TOOLS/bin/pip" install -q --disable-pip-version-check "openapi-spec-validator==0.9.0"
+fi

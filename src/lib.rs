@@ -17,6 +17,7 @@
 
 pub mod cloud;
 pub mod dataset;
+pub mod deadline;
 pub mod eval;
 pub mod features;
 pub mod focus;
@@ -26,5 +27,7 @@ pub mod matching;
 pub mod model;
 pub mod pipeline;
 pub mod pose;
+pub mod scene;
 pub mod service;
+pub mod stats;
 pub mod synth;

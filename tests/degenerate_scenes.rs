@@ -5,24 +5,26 @@
 
 mod common;
 
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use common::*;
 use focusreg::cloud::PointCloud;
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::{Pipeline, PipelineError, RegisterOptions};
+use focusreg::scene::SceneError;
 use focusreg::service::scene_input::pack_xyz_f32;
 use focusreg::synth::scene::quick_scene;
 use focusreg::synth::shapes::builtin;
 use nalgebra::Point3;
 
-fn nut() -> (focusreg::cloud::Mesh, PreparedModel) {
+fn nut() -> (focusreg::cloud::Mesh, Arc<PreparedModel>) {
     let mesh = builtin("nut").unwrap();
     let model = PreparedModel::prepare(&mesh, &PrepareParams::default()).unwrap();
-    (mesh, model)
+    (mesh, Arc::new(model))
 }
 
-fn register(scan: &PointCloud, model: &PreparedModel) -> Result<usize, PipelineError> {
+fn register(scan: &PointCloud, model: &Arc<PreparedModel>) -> Result<usize, PipelineError> {
     let t0 = Instant::now();
     let r = Pipeline::geometric().register(scan, model, &RegisterOptions::default());
     // Not a timing assert on the result: a guard against a degenerate input that makes the
@@ -50,9 +52,15 @@ fn degenerate_scenes_through_the_pipeline() {
     // the plane). RELIABILITY.md lists it as an open finding.
     // One point, and one point repeated: too few to register, said so.
     let one = PointCloud::new(vec![Point3::new(0.0, 0.0, 0.7)]);
-    assert!(matches!(register(&one, &model), Err(PipelineError::TooFewPoints { got: 1, .. })));
+    assert!(matches!(
+        register(&one, &model),
+        Err(PipelineError::Scene(SceneError::TooFewPoints { got: 1, .. }))
+    ));
     let same = PointCloud::new(vec![Point3::new(0.01, 0.0, 0.7); 5000]);
-    assert!(matches!(register(&same, &model), Err(PipelineError::TooFewPoints { got: 1, .. })));
+    assert!(matches!(
+        register(&same, &model),
+        Err(PipelineError::Scene(SceneError::TooFewPoints { got: 1, .. }))
+    ));
     // Every point of a real scene duplicated: the same parts are found.
     let scene = PointCloud::new(quick_scene(&mesh, 4, 3).scan.points);
     let found = register(&scene, &model).unwrap();
@@ -63,16 +71,16 @@ fn degenerate_scenes_through_the_pipeline() {
     // too small at the model's voxel size; either way no instance and no panic.
     let mut big = mesh.clone();
     big.vertices.iter_mut().for_each(|v| v.coords *= 20.0);
-    let big = PreparedModel::prepare(&big, &PrepareParams::default()).unwrap();
+    let big = Arc::new(PreparedModel::prepare(&big, &PrepareParams::default()).unwrap());
     match register(&scene, &big) {
         Ok(n) => assert_eq!(n, 0, "a 20x model found in a scene of small nuts"),
-        Err(e) => assert!(matches!(e, PipelineError::TooFewPoints { .. }), "{e}"),
+        Err(e) => assert!(matches!(e, PipelineError::Scene(SceneError::TooFewPoints { .. })), "{e}"),
     }
     // The scene in millimetres: refused at once with a units hint.
     let mm = PointCloud::new(scene.points.iter().map(|p| Point3::from(p.coords * 1000.0)).collect());
     let t0 = Instant::now();
     let e = register(&mm, &model).unwrap_err();
-    assert!(matches!(e, PipelineError::ImplausibleScale { .. }), "{e}");
+    assert!(matches!(e, PipelineError::Scene(SceneError::ImplausibleScale { .. })), "{e}");
     assert!(e.to_string().contains("millimetres"), "{e}");
     assert!(t0.elapsed() < Duration::from_secs(10), "the check comes before the work");
     // The same scene in metres far away is fine (distance is not extent).

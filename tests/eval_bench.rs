@@ -10,13 +10,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use focusreg::dataset::BenchSet;
-use focusreg::eval::pyjson::{self, Value};
 use focusreg::eval::{EvalOptions, EvalReport, Prediction, PredictionFile, Summation, evaluate_set};
 use focusreg::geometry::transform::random_rotation;
 use nalgebra::{Matrix3, Matrix4, Rotation3, Unit, Vector3};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde_json::Value;
 use serde_json::json;
 
 fn bench_root() -> Option<PathBuf> {
@@ -193,15 +193,16 @@ fn perturbed_predictions(set: &BenchSet, dir: &Path, seed: u64, rte_voxels: f64,
         if special {
             match si {
                 // A NaN rotation entry makes Python's RRE 0 (min/max ignore NaN): a hit when the
-                // translation is right. An infinite translation never hits.
+                // translation is right. An infinite translation never hits. (As the strings
+                // Python's float() reads: a NaN literal is not JSON, and focusreg fails the file.)
                 4 | 12 if !gt.instances.is_empty() => {
                     let mut p: Vec<serde_json::Value> =
                         gt.instances[0].pose.iter().map(|&x| json!(x)).collect();
-                    p[0] = json!("@NaN@");
+                    p[0] = json!("nan");
                     items.push(json!({"pose": p, "confidence": 0.99}));
                     let mut q = p.clone();
                     q[0] = json!(gt.instances[0].pose[0]);
-                    q[7] = json!("@Infinity@");
+                    q[7] = json!("inf");
                     items.push(json!({"pose": q, "confidence": 0.98}));
                 }
                 5 => text = Some("{\"instances\": [".to_string()),
@@ -216,12 +217,7 @@ fn perturbed_predictions(set: &BenchSet, dir: &Path, seed: u64, rte_voxels: f64,
                 _ => {}
             }
         }
-        let text = text.unwrap_or_else(|| {
-            serde_json::to_string(&json!({"instances": items}))
-                .unwrap()
-                .replace("\"@NaN@\"", "NaN")
-                .replace("\"@Infinity@\"", "Infinity")
-        });
+        let text = text.unwrap_or_else(|| serde_json::to_string(&json!({"instances": items})).unwrap());
         std::fs::write(&path, text).unwrap();
     }
     total
@@ -243,7 +239,7 @@ fn compare_with_python(py: &str, root: &Path, pred: &Path, flags: &[String], rep
         .status()
         .unwrap();
     assert!(status.success(), "evaluate.py failed");
-    let theirs = pyjson::read_value(&out_json).unwrap();
+    let theirs: Value = serde_json::from_slice(&std::fs::read(&out_json).unwrap()).unwrap();
     let num = |v: Option<&Value>| v.and_then(Value::as_f64);
     for key in ["MR", "MP", "MF"] {
         let ours = rep.to_json()[key].as_f64();
@@ -255,7 +251,7 @@ fn compare_with_python(py: &str, root: &Path, pred: &Path, flags: &[String], rep
     let by_name: BTreeMap<&str, &Value> = rows
         .iter()
         .map(|r| match r.get("scene") {
-            Some(Value::Str(s)) => (s.as_str(), r),
+            Some(Value::String(s)) => (s.as_str(), r),
             _ => panic!("row without scene"),
         })
         .collect();

@@ -55,8 +55,12 @@ fn panics(data: &[u8]) -> Vec<String> {
     check("read_bytes".into(), &mut || drop(read_bytes(data, None, &opts)));
     check("decode_upload".into(), &mut || drop(decode_upload(data, None, &limits)));
     let body = Bytes::copy_from_slice(data);
-    check("scene xyz-f32".into(), &mut || drop(SceneInput::XyzF32(body.clone()).decode(100_000)));
-    check("scene file".into(), &mut || drop(SceneInput::File(body.clone()).decode(100_000)));
+    check("scene xyz-f32".into(), &mut || {
+        drop(SceneInput::XyzF32(body.clone()).decode(100_000, focusreg::cloud::NonFinite::Drop))
+    });
+    check("scene file".into(), &mut || {
+        drop(SceneInput::File(body.clone()).decode(100_000, focusreg::cloud::NonFinite::Drop))
+    });
     failed
 }
 

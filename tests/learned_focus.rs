@@ -17,7 +17,7 @@ use focusreg::learned::npy::Array;
 use focusreg::learned::runtime::{ModelFeatures, SceneOutputs};
 use focusreg::learned::{FocusNetConfig, FocusNetwork, LearnedError};
 use focusreg::model::{PrepareParams, PreparedModel};
-use focusreg::pipeline::scene::prepare_scene;
+use focusreg::scene::prepare_scene;
 
 mod golden;
 use golden::{assert_same_inputs, max_abs_diff};
@@ -43,7 +43,7 @@ fn preprocessing_reproduces_the_golden_inputs() {
     let mesh = read_mesh(&golden_dir().join("model.stl"), &read).unwrap();
     let model = PreparedModel::prepare(&mesh, &PrepareParams::default()).unwrap();
     let scan = read_cloud(&golden_dir().join("scene.ply"), &read).unwrap();
-    let scene = prepare_scene(&scan, &model, true).unwrap();
+    let scene = prepare_scene(&scan, &model, true, focusreg::deadline::Deadline::NONE).unwrap();
     let scene_inputs = build(&to_diameters(&scene.fine.points, model.diameter), &cfg, true).unwrap();
     assert_same_inputs(&scene_inputs, &read_inputs(&golden_dir(), "scene", 3).unwrap());
     assert_same_inputs(

@@ -41,7 +41,7 @@ fn field<'a>(header: &[String], row: &'a [String], name: &str) -> &'a str {
 }
 
 #[test]
-fn closed_loop_sweep_writes_csv_histogram_and_plot() {
+fn closed_loop_sweep_writes_csv_cpu_ceiling_and_plot() {
     let tmp = tempfile::tempdir().unwrap();
     let set = SynthSet::make(&tmp.path().join("set"), 2, 11);
     let server = Server::start_ready(&tmp.path().join("data"), &[]);
@@ -53,7 +53,7 @@ fn closed_loop_sweep_writes_csv_histogram_and_plot() {
         &["--concurrency", "1,2", "--requests", "3", "--duration-s", "120", "--csv", csv.to_str().unwrap()],
     );
     eprintln!("{stdout}");
-    // The plot from the CSV, as sweep.sh draws batch 1 against dynamic batching.
+    // The plot from the CSV, as sweep.sh draws it.
     let out = Command::new(BIN).arg("load-plot").arg(&csv).arg("--out").arg(&png).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let png = std::fs::read(&png).unwrap();
@@ -71,13 +71,14 @@ fn closed_loop_sweep_writes_csv_histogram_and_plot() {
         let (p50, p99): (f64, f64) =
             (field(&header, row, "p50_ms").parse().unwrap(), field(&header, row, "p99_ms").parse().unwrap());
         assert!(tp > 0.0 && p50 > 0.0 && p99 >= p50, "{row:?}");
-        // The server's batch sizes over this level: each request's scene work is batched, so
-        // the scene histogram counts at least one batch per request stage.
-        let hist = field(&header, row, "batch_hist_scene");
-        let batches: f64 =
-            hist.split(' ').map(|b| b.split_once(':').unwrap().1.parse::<f64>().unwrap()).sum();
-        assert!(batches >= 3.0, "scene batches {hist:?}");
-        assert!(!field(&header, row, "batch_hist_match").is_empty());
+        // The server's CPU time per request over this level and the ceiling it puts on the
+        // throughput of its cores; a level cannot go faster than its ceiling (allowing for the
+        // scrapes' rounding on a short level).
+        let cpu: f64 = field(&header, row, "cpu_s_per_request").parse().unwrap();
+        let ceiling: f64 = field(&header, row, "cpu_ceiling_rps").parse().unwrap();
+        let share: f64 = field(&header, row, "ceiling_share").parse().unwrap();
+        assert!(cpu > 0.0 && ceiling > 0.0, "{row:?}");
+        assert!(share > 0.0 && share < 1.5, "{row:?}");
     }
 }
 

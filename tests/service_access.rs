@@ -28,6 +28,17 @@ fn with_key<T>(msg: T, key: Option<&str>) -> tonic::Request<T> {
     req
 }
 
+/// A ready server with an admin and a client key (from the environment).
+fn keyed_server(dir: &std::path::Path) -> Server {
+    let server = Server::start_with_env(
+        &dir.join("data"),
+        &[],
+        &[("FOCUSREG_API_KEYS", &format!("admin:{ADMIN},client:{CLIENT}"))],
+    );
+    server.wait_ready();
+    server
+}
+
 fn code<T: std::fmt::Debug>(r: Result<T, tonic::Status>) -> Code {
     match r {
         Ok(_) => Code::Ok,
@@ -172,12 +183,7 @@ fn api_keys_roles_open_health_and_id_validation() {
 #[test]
 fn the_cli_client_sends_its_api_key() {
     let tmp = tempfile::tempdir().unwrap();
-    let server = Server::start_with_env(
-        &tmp.path().join("data"),
-        &[],
-        &[("FOCUSREG_API_KEYS", &format!("admin:{ADMIN},client:{CLIENT}"))],
-    );
-    server.wait_ready();
+    let server = keyed_server(tmp.path());
     let stl = tmp.path().join("nut.stl");
     std::fs::write(&stl, builtin_stl("nut")).unwrap();
     let client = |key: Option<&str>, args: &[&str]| {
@@ -214,4 +220,138 @@ fn without_keys_access_control_is_off_with_a_warning() {
     let server = Server::start_ready(&tmp.path().join("data"), &[]);
     assert_eq!(http_get(server.http, "/v1/models").unwrap().status, 200);
     assert!(server.logs().contains("access control OFF"), "{}", server.logs());
+}
+
+/// The routes and their access as README's route table lists them: `(method, path, access)`.
+fn readme_routes() -> Vec<(String, String, String)> {
+    let readme =
+        std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap();
+    let table = readme.split("| route | access |").nth(1).expect("README has the route table");
+    table
+        .lines()
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+            let route = cells[1].trim_matches('`');
+            let (method, path) = route.split_once(' ').expect("METHOD /path");
+            (method.to_string(), path.to_string(), cells[2].to_string())
+        })
+        .collect()
+}
+
+/// The HTTP calls the viewer's script makes: `api('METHOD', '/path...')`, with `${...}`
+/// parameters as `{id}` and query strings dropped.
+fn viewer_calls() -> Vec<(String, String)> {
+    let app = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src/service/ui/app.js"),
+    )
+    .unwrap();
+    let mut out = Vec::new();
+    for part in app.split("api('").skip(1) {
+        let Some((method, rest)) = part.split_once("', ") else { continue };
+        let quote = rest.chars().next().unwrap();
+        if !matches!(quote, '\'' | '`') {
+            continue;
+        }
+        let path: String = rest[1..].chars().take_while(|c| *c != quote).collect();
+        let mut p = String::new();
+        let mut it = path.split("${");
+        p.push_str(it.next().unwrap());
+        for seg in it {
+            let (_, after) = seg.split_once('}').unwrap();
+            p.push_str("{id}");
+            p.push_str(after);
+        }
+        let p = p.split('?').next().unwrap().to_string();
+        out.push((method.to_string(), p));
+    }
+    out
+}
+
+/// Every route of `/openapi.json`, every call the viewer makes and every row of README's table
+/// agree, and each answers as its access says: open routes never ask for a key; client routes
+/// refuse no key, a wrong key and `Basic` credentials with 401 and take a client key; admin
+/// routes refuse a client key with 403.
+#[test]
+fn every_route_has_the_access_the_readme_table_says() {
+    let tmp = tempfile::tempdir().unwrap();
+    let server = keyed_server(tmp.path());
+    let addr = server.http;
+    let table = readme_routes();
+    assert!(table.len() >= 10, "{table:?}");
+    let access_of = |method: &str, path: &str| {
+        table.iter().find(|(m, p, _)| m == method && p == path).map(|(_, _, a)| a.clone())
+    };
+    // The document's routes are all in the table, and every /v1 route of the table is in it.
+    let doc = http_get(addr, "/openapi.json").unwrap().json();
+    let mut documented = Vec::new();
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for method in item.as_object().unwrap().keys() {
+            let m = method.to_uppercase();
+            assert!(access_of(&m, path).is_some(), "{m} {path} is in /openapi.json, not in README's table");
+            documented.push((m, path.clone()));
+        }
+    }
+    for (m, p, _) in table.iter().filter(|(_, p, _)| p.starts_with("/v1")) {
+        assert!(
+            documented.contains(&(m.clone(), p.clone())),
+            "{m} {p} is in README's table, not in /openapi.json"
+        );
+    }
+    // The viewer calls nothing the table does not list.
+    let calls = viewer_calls();
+    assert!(calls.len() >= 4, "{calls:?}");
+    for (m, p) in &calls {
+        assert!(access_of(m, p).is_some(), "the viewer calls {m} {p}, which README's table does not list");
+    }
+    // Each route, with no key, a wrong key, Basic credentials and a client key.
+    let stl = builtin_stl("nut");
+    let status = |method: &str, path: &str, auth: Option<&str>| {
+        let concrete = path.replace("{id}", "nut").replace("{*path}", "app.js");
+        let headers: Vec<(&str, &str)> = auth.iter().map(|a| ("authorization", *a)).collect();
+        let body: &[u8] = if method == "PUT" { &stl } else { b"" };
+        http_request(addr, method, &concrete, &headers, body).unwrap()
+    };
+    let (wrong, basic, client) =
+        ("Bearer client-wrong-0000000000".to_string(), format!("Basic {CLIENT}"), format!("Bearer {CLIENT}"));
+    for (method, path, access) in &table {
+        let ctx = format!("{method} {path} ({access})");
+        match access.as_str() {
+            "open" => {
+                let r = status(method, path, None);
+                assert!(r.status != 401 && r.status != 403, "{ctx}: {} {}", r.status, r.text());
+            }
+            "client" | "admin" => {
+                for auth in [None, Some(wrong.as_str()), Some(basic.as_str())] {
+                    let r = status(method, path, auth);
+                    assert_eq!(
+                        (r.status, r.error_kind().as_str()),
+                        (401, "unauthenticated"),
+                        "{ctx} with {auth:?}"
+                    );
+                    assert_eq!(r.header("www-authenticate"), Some("Bearer"), "{ctx}");
+                }
+                let r = status(method, path, Some(&client));
+                if access == "admin" {
+                    assert_eq!((r.status, r.error_kind().as_str()), (403, "permission_denied"), "{ctx}");
+                } else {
+                    assert!(
+                        r.status != 401 && r.status != 403,
+                        "{ctx} with a client key: {} {}",
+                        r.status,
+                        r.text()
+                    );
+                }
+            }
+            other => panic!("{ctx}: unknown access {other:?}"),
+        }
+    }
+    // Paths that are no route give nothing away without a key, and a JSON 404 with one.
+    let r = status("GET", "/v1/nothing-here", None);
+    assert_eq!(r.status, 401);
+    let r = status("GET", "/v1/nothing-here", Some(&client));
+    assert_eq!((r.status, r.error_kind().as_str()), (404, "unknown_route"), "{}", r.text());
+    let r = status("PATCH", "/v1/models", Some(&client));
+    assert_eq!((r.status, r.error_kind().as_str()), (405, "method_not_allowed"), "{}", r.text());
 }

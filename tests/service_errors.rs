@@ -81,22 +81,32 @@ fn bad_input_unknown_models_bad_ids_and_deadlines() {
         "invalid_argument",
         "25-byte packed scene",
     );
-    // NaN coordinates: packed, ASCII PLY, XYZ.
-    assert_http_error(
-        &http_register(addr, "nut", "?encoding=xyz-f32", &[], &nan_xyz),
-        400,
-        "invalid_argument",
-        "packed NaN",
-    );
-    let r = http_register(addr, "nut", "", &[], NAN_PLY.as_bytes());
-    assert_http_error(&r, 400, "invalid_argument", "PLY NaN");
-    assert!(r.json()["error"].as_str().unwrap().contains("NaN"), "{}", r.text());
-    assert_http_error(
-        &http_register(addr, "nut", "", &[], NAN_XYZ.as_bytes()),
-        400,
-        "invalid_argument",
-        "XYZ NaN",
-    );
+    // NaN coordinates (organised clouds mark missing pixels so): dropped and counted by
+    // default, refused with non_finite=reject; packed, ASCII PLY, XYZ.
+    for (what, query, body) in [
+        ("packed NaN", "?encoding=xyz-f32", nan_xyz.as_slice()),
+        ("PLY NaN", "", NAN_PLY.as_bytes()),
+        ("XYZ NaN", "", NAN_XYZ.as_bytes()),
+    ] {
+        let sep = if query.is_empty() { "?" } else { "&" };
+        let r = http_register(addr, "nut", &format!("{query}{sep}non_finite=reject"), &[], body);
+        assert_http_error(&r, 400, "invalid_argument", what);
+        assert!(r.json()["error"].as_str().unwrap().contains("NaN"), "{}", r.text());
+        let r = http_register(addr, "nut", query, &[], body);
+        // The tiny PLY / XYZ scenes are too small to register once the NaN is gone: 400 for
+        // that, not for the NaN.
+        if r.status == 200 {
+            assert_eq!(r.json()["dropped_points"], 1, "{what}: {}", r.text());
+        } else {
+            assert!(r.text().contains("at least"), "{what}: {}", r.text());
+        }
+    }
+    let r = http_register(addr, "nut", "?non_finite=keep", &[], NAN_XYZ.as_bytes());
+    assert_http_error(&r, 400, "invalid_argument", "non_finite=keep");
+    assert_eq!(r.header("content-type"), Some("application/json"), "query errors are JSON too");
+    let r = http_register(addr, "nut", "?max_instances=-1", &[], NAN_XYZ.as_bytes());
+    assert_http_error(&r, 400, "invalid_argument", "max_instances=-1");
+    assert_eq!(r.header("content-type"), Some("application/json"), "extractor rejections are JSON too");
     // Options out of range (on an otherwise good scene: the error is the option's).
     let good = set.scene_file(&scene);
     for (query, header, names) in [
@@ -154,15 +164,26 @@ fn bad_input_unknown_models_bad_ids_and_deadlines() {
             Code::InvalidArgument,
             "no scene",
         );
-        assert_code(
-            c.register(xyz_request("nut", nan_xyz.clone())).await,
-            Code::InvalidArgument,
-            "packed NaN",
-        );
-        assert_code(c.register(file_request("nut", NAN_PLY.into())).await, Code::InvalidArgument, "PLY NaN");
-        assert_code(c.register(file_request("nut", NAN_XYZ.into())).await, Code::InvalidArgument, "XYZ NaN");
+        // NaN points: refused with NON_FINITE_REJECT, dropped and counted by default.
+        let reject = |r: proto::RegisterRequest| proto::RegisterRequest {
+            options: Some(proto::RegisterOptions {
+                non_finite: proto::NonFinite::Reject as i32,
+                ..Default::default()
+            }),
+            ..r
+        };
+        for (what, req) in [
+            ("packed NaN", xyz_request("nut", nan_xyz.clone())),
+            ("PLY NaN", file_request("nut", NAN_PLY.into())),
+            ("XYZ NaN", file_request("nut", NAN_XYZ.into())),
+        ] {
+            let s = assert_code(c.register(reject(req)).await, Code::InvalidArgument, what);
+            assert!(s.message().contains("NaN"), "{what}: {s:?}");
+        }
+        let r = c.register(xyz_request("nut", nan_xyz.clone())).await.expect("NaN dropped").into_inner();
+        assert_eq!(r.dropped_points, 1);
         let bad_opts = proto::RegisterRequest {
-            options: Some(proto::RegisterOptions { method: 77, max_instances: 0, min_confidence: None }),
+            options: Some(proto::RegisterOptions { method: 77, ..Default::default() }),
             ..xyz_request("nut", set.scene_xyz(&scene))
         };
         assert_code(c.register(bad_opts).await, Code::InvalidArgument, "unknown method");

@@ -94,8 +94,7 @@ fn metrics_count_the_calls_stages_queues_and_errors() {
     for q in ["scene", "match"] {
         let f = [("queue", q)];
         assert!(m.sum("focusreg_queue_wait_seconds_count", &f) > 0.0, "queue_wait {q}");
-        assert!(m.sum("focusreg_batch_size_count", &f) > 0.0, "batch_size {q}");
-        assert!(m.has("focusreg_batch_size_bucket", &f));
+        assert!(m.has("focusreg_queue_wait_seconds_bucket", &f));
         assert_eq!(m.sum("focusreg_queue_depth", &f), 0.0, "queue {q} empty at rest");
     }
     assert_eq!(m.sum("focusreg_instances_returned_count", &[]), 3.0);
@@ -115,6 +114,15 @@ fn metrics_count_the_calls_stages_queues_and_errors() {
         ("focusreg_queue_depth", "gauge"),
     ] {
         assert!(text.contains(&format!("# TYPE {name} {kind}")), "no TYPE line for {name}");
+    }
+    // Every family has its HELP line (what promtool checks; tests/service_interop.rs runs it).
+    for s in &m.0 {
+        let family = ["_bucket", "_sum", "_count"]
+            .iter()
+            .find_map(|suffix| s.name.strip_suffix(suffix))
+            .filter(|f| text.contains(&format!("# TYPE {f} histogram")))
+            .unwrap_or(&s.name);
+        assert!(text.contains(&format!("# HELP {family} ")), "no HELP line for {family}");
     }
 }
 
@@ -145,7 +153,12 @@ fn reflection_and_openapi_describe_the_api() {
             panic!("not a service list")
         };
         let names: Vec<&str> = list.service.iter().map(|s| s.name.as_str()).collect();
-        for want in [SERVICE_NAME, "grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection"] {
+        for want in [
+            SERVICE_NAME,
+            "grpc.health.v1.Health",
+            "grpc.reflection.v1.ServerReflection",
+            "grpc.reflection.v1alpha.ServerReflection",
+        ] {
             assert!(names.contains(&want), "{want} not in {names:?}");
         }
         let Some(MessageResponse::FileDescriptorResponse(files)) =
@@ -158,6 +171,24 @@ fn reflection_and_openapi_describe_the_api() {
         for s in ["focusreg/v1/registration.proto", "RegisterStream", "UploadModel", "RegisterRequest"] {
             assert!(contains(s), "{s} not in the descriptor");
         }
+        // v1alpha, which grpcio-reflection and older grpcurl call, answers the same.
+        use tonic_reflection::pb::v1alpha as alpha;
+        let mut old = alpha::server_reflection_client::ServerReflectionClient::new(server.channel().await);
+        let req = alpha::ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(alpha::server_reflection_request::MessageRequest::FileContainingSymbol(
+                SERVICE_NAME.into(),
+            )),
+        };
+        let mut answers =
+            old.server_reflection_info(tokio_stream::iter(vec![req])).await.expect("v1alpha").into_inner();
+        let Some(alpha::server_reflection_response::MessageResponse::FileDescriptorResponse(files)) =
+            answers.message().await.unwrap().unwrap().message_response
+        else {
+            panic!("v1alpha gave no file descriptor for {SERVICE_NAME}")
+        };
+        let all: Vec<u8> = files.file_descriptor_proto.concat();
+        assert!(all.windows(14).any(|w| w == b"RegisterStream"), "v1alpha descriptor");
     });
 
     let r = http_get(server.http, "/openapi.json").unwrap();

@@ -1,7 +1,9 @@
 //! The web viewer in a real browser: headless Chromium (Debian `chromium`, driven by
-//! playwright-core from `tests/browser/`) loads `/ui` from a real server, uploads a model and a
-//! scene through the page, registers by clicking, and the page's instance list and pose agree
-//! with the HTTP API; the screenshot of the 3D view must show the scene and the instances.
+//! playwright-core from `tests/browser/`) loads `/ui` from a real server with API keys on, asks
+//! for a key on its first refused call and keeps it for the tab, uploads a model and a scene
+//! through the page, registers by clicking (one call, the scene coming back with the result),
+//! and the page's instance list and pose agree with the HTTP API; the screenshot of the 3D view
+//! must show the scene and the instances.
 //!
 //! `./scripts/setup.sh` installs Chromium and the Node package. Without them this test fails
 //! (it does not skip): the viewer is part of what CI checks.
@@ -60,11 +62,25 @@ fn the_viewer_registers_a_scene_in_headless_chromium() {
     let tmp = tempfile::tempdir().unwrap();
     let set = SynthSet::make(&tmp.path().join("set"), 1, 5);
     let scene = set.scenes().remove(0);
-    let server = Server::start_ready(&tmp.path().join("data"), &[]);
-    upload_ready(server.http, "nut", &set.model_bytes());
+    // A keyed server: the page must ask for the key and send it.
+    const ADMIN: &str = "admin-viewer-0123456789";
+    let server = Server::start_with_env(
+        &tmp.path().join("data"),
+        &[],
+        &[("FOCUSREG_API_KEYS", &format!("admin:{ADMIN}"))],
+    );
+    server.wait_ready();
+    let auth = format!("Bearer {ADMIN}");
+    let headers = [("authorization", auth.as_str())];
+    let r = http_request(server.http, "PUT", "/v1/models/nut", &headers, &set.model_bytes()).unwrap();
+    assert_eq!(r.status, 202, "{}", r.text());
+    poll(READY_TIMEOUT, "nut ready", || {
+        let v = http_request(server.http, "GET", "/v1/models/nut", &headers, b"").unwrap().json();
+        (v["status"] == "ready").then_some(())
+    });
     // What the API answers for the same scene (the pipeline is deterministic).
-    let r =
-        http_request(server.http, "POST", "/v1/models/nut/register", &[], &set.scene_file(&scene)).unwrap();
+    let r = http_request(server.http, "POST", "/v1/models/nut/register", &headers, &set.scene_file(&scene))
+        .unwrap();
     assert_eq!(r.status, 200, "{}", r.text());
     let expected = r.json();
     let expected = expected["instances"].as_array().unwrap();
@@ -78,7 +94,7 @@ fn the_viewer_registers_a_scene_in_headless_chromium() {
         .arg(set.scene_path(&scene))
         .arg("--upload-file")
         .arg(set.model_path())
-        .args(["--upload-id", "nut-ui", "--pick", "1"])
+        .args(["--upload-id", "nut-ui", "--pick", "1", "--api-key", ADMIN])
         .arg("--canvas-png")
         .arg(&canvas)
         .output()
@@ -106,8 +122,13 @@ fn the_viewer_registers_a_scene_in_headless_chromium() {
     }
     assert!(page["timing"]["total"].as_f64().unwrap() > 0.0, "{page}");
     assert!(page["errors"].as_array().unwrap().is_empty(), "page errors: {}", page["errors"]);
+    assert_eq!(
+        (page["askedForKey"].as_bool(), page["keyInStorage"].as_bool()),
+        (Some(true), Some(true)),
+        "{page}"
+    );
     // The page's own upload went through the registry.
-    let m = http_get(server.http, "/v1/models/nut-ui").unwrap();
+    let m = http_request(server.http, "GET", "/v1/models/nut-ui", &headers, b"").unwrap();
     assert_eq!(m.json()["status"], "ready", "{}", m.text());
 
     // The 3D view is not blank: the scene and the instances' colours are on the canvas.

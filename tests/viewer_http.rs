@@ -69,14 +69,23 @@ fn model_points_and_scene_decoding() {
     }
 
     // Bad input: the register endpoint's error kinds.
-    for (what, body, status, kind) in [
-        ("empty", b"".to_vec(), 400, "invalid_argument"),
-        ("garbage", b"ply\nformat ascii 1.0\nelement vertex 2\n".to_vec(), 400, "invalid_argument"),
-        ("nan", b"0 0 1\nnan 0 1\n".to_vec(), 400, "invalid_argument"),
+    for (what, path, body, status, kind) in [
+        ("empty", "/v1/scenes/decode", b"".to_vec(), 400, "invalid_argument"),
+        (
+            "garbage",
+            "/v1/scenes/decode",
+            b"ply\nformat ascii 1.0\nelement vertex 2\n".to_vec(),
+            400,
+            "invalid_argument",
+        ),
+        ("nan", "/v1/scenes/decode?non_finite=reject", b"0 0 1\nnan 0 1\n".to_vec(), 400, "invalid_argument"),
     ] {
-        let r = http_request(server.http, "POST", "/v1/scenes/decode", &[], &body).unwrap();
+        let r = http_request(server.http, "POST", path, &[], &body).unwrap();
         assert_eq!((r.status, r.error_kind().as_str()), (status, kind), "{what}: {}", r.text());
     }
+    // NaN points are dropped by default, as a registration drops them.
+    let r = http_request(server.http, "POST", "/v1/scenes/decode", &[], b"0 0 1\nnan 0 1\n").unwrap();
+    assert_eq!((r.status, r.header("x-point-count")), (200, Some("1")), "{}", r.text());
     let big = PointCloud::new(vec![nalgebra::Point3::new(0.0, 0.0, 1.0); 200_001]);
     let mut ply = Vec::new();
     write::ply_cloud(&mut ply, &big, focusreg::cloud::PlyEncoding::BinaryLittleEndian).unwrap();

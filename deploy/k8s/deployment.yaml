@@ -57,8 +57,8 @@ spec:
               value: "1000"
             - name: FOCUSREG_WORKERS
               value: "2"
-            - name: FOCUSREG_MAX_BATCH_SIZE
-              value: "8"
+            - name: FOCUSREG_READ_TIMEOUT_S
+              value: "30"
             - name: FOCUSREG_MAX_CONCURRENT_REQUESTS
               value: "32"
             - name: FOCUSREG_DRAIN_TIMEOUT_S

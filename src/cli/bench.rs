@@ -13,13 +13,16 @@ use anyhow::Context;
 use clap::Args as ClapArgs;
 use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
 use focusreg::dataset::BenchSet;
+use focusreg::deadline::Deadline;
 use focusreg::eval::centers::{CenterScore, score_centers, summarise};
 use focusreg::eval::{EvalOptions, PredictionFile, evaluate_set};
-use focusreg::focus::{Center, Focuser};
+use focusreg::focus::{Center, FocusError, Focuser};
 use focusreg::geometry::transform::pose_from_row_major;
 use focusreg::model::{PrepareParams, PreparedModel};
-use focusreg::pipeline::scene::SceneData;
-use focusreg::pipeline::{FocusMethod, RegisterOptions};
+use focusreg::pipeline::{FocusMethod, Method};
+use focusreg::scene::SceneData;
+
+use super::common::Masks;
 use nalgebra::{Point3, Vector3};
 
 #[derive(ClapArgs, Debug)]
@@ -47,6 +50,14 @@ pub struct Args {
     /// Also write the summary (times, scores) as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Which stages run: the product's `auto`, `geometric`, `cascade`, or a research
+    /// configuration (`learned`, `learned-matching`, `learned-full`, `masked`, `learned-masked`).
+    #[arg(long, value_enum, default_value_t = Method::Auto)]
+    method: Method,
+    /// Learned matching only: which of its two masks select superpoints (the paper's
+    /// dual-masking ablation; `none` matches against every node of crop and model).
+    #[arg(long, value_enum, default_value_t = Masks::Both)]
+    match_masks: Masks,
     #[command(flatten)]
     opts: super::common::RegisterArgs,
 }
@@ -65,10 +76,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let set = BenchSet::open(&args.set)?;
     std::fs::create_dir_all(&args.pred_out)
         .with_context(|| format!("creating {}", args.pred_out.display()))?;
-    let mut loaded = args.opts.pipeline()?;
+    let mut loaded = args.opts.pipeline(args.method, args.match_masks)?;
     let oracle = OracleCenters::default();
-    let mut options =
-        RegisterOptions { focus: loaded.focus, matching: loaded.matching, ..args.opts.options() };
+    let mut options = loaded.options(&args.opts);
     if args.gt_centers {
         loaded.pipeline.focuser = Box::new(oracle.clone());
         options.focus = FocusMethod::Geometric; // the slot the oracle took
@@ -76,7 +86,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let pipeline = &loaded.pipeline;
     let read = ReadOptions::default();
-    let mut models: BTreeMap<String, PreparedModel> = BTreeMap::new();
+    let mut models: BTreeMap<String, Arc<PreparedModel>> = BTreeMap::new();
     let mut per_object_count: BTreeMap<String, usize> = BTreeMap::new();
     let mut runs = Vec::new();
     for entry in &set.scenes {
@@ -94,9 +104,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let t = Instant::now();
             let path = set.model_path(info);
             let mesh = read_mesh(&path, &read).with_context(|| format!("reading {}", path.display()))?;
-            let mut m = PreparedModel::prepare(&mesh, &PrepareParams::default())
-                .with_context(|| format!("preparing {object}"))?;
-            loaded.attach(&mut m).with_context(|| format!("model branches of {object}"))?;
+            let m = Arc::new(
+                PreparedModel::prepare(&mesh, &PrepareParams::default())
+                    .with_context(|| format!("preparing {object}"))?,
+            );
+            loaded.attach(&m).with_context(|| format!("model branches of {object}"))?;
             eprintln!("prepared {object} in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
             models.insert(object.to_string(), m);
         }
@@ -143,9 +155,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         });
     }
     anyhow::ensure!(!runs.is_empty(), "no scene selected");
-    let mut times: Vec<f64> = runs.iter().map(|r| r.total_ms).collect();
-    times.sort_by(f64::total_cmp);
-    let q = |f: f64| times[((times.len() - 1) as f64 * f).round() as usize];
+    let times: focusreg::stats::Timings = runs.iter().map(|r| r.total_ms).collect();
+    let q = |f: f64| times.quantile_ms(f);
     let load: f64 = runs.iter().map(|r| r.load_ms).sum::<f64>() / runs.len() as f64;
     let mean_points = runs.iter().map(|r| r.points).sum::<usize>() / runs.len();
     println!(
@@ -164,6 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "per_scene_ms": runs.iter().map(|r| (r.name.clone(), r.total_ms)).collect::<BTreeMap<_, _>>(),
         // What ran, after `auto` and any fallback for a network that did not load.
         "stages": {
+            "method": loaded.resolved.method,
             "focus": format!("{:?}", options.focus),
             "matching": format!("{:?}", options.matching),
             "rounds": options.rounds,
@@ -246,7 +258,7 @@ type TrueCenter = (Point3<f64>, bool);
 fn center_truths(
     set: &BenchSet,
     runs: &[SceneRun],
-    models: &BTreeMap<String, PreparedModel>,
+    models: &BTreeMap<String, Arc<PreparedModel>>,
 ) -> anyhow::Result<Vec<Vec<TrueCenter>>> {
     let opts = EvalOptions::default();
     runs.iter()
@@ -275,8 +287,13 @@ impl Focuser for OracleCenters {
         "ground truth"
     }
 
-    fn focus(&self, _scene: &SceneData, _model: &PreparedModel) -> Vec<Center> {
-        self.0.lock().expect("oracle lock").clone()
+    fn focus(
+        &self,
+        _scene: &SceneData,
+        _model: &PreparedModel,
+        _: Deadline,
+    ) -> Result<Vec<Center>, FocusError> {
+        Ok(self.0.lock().expect("oracle lock").clone())
     }
 }
 

@@ -83,15 +83,14 @@ fn scan(n: usize, seed: u64) -> Vec<Point3<f32>> {
 }
 
 fn median_ms(repeats: usize, mut f: impl FnMut()) -> f64 {
-    let mut t: Vec<f64> = (0..repeats.max(1))
+    let t: focusreg::stats::Timings = (0..repeats.max(1))
         .map(|_| {
             let s = Instant::now();
             f();
             s.elapsed().as_secs_f64() * 1e3
         })
         .collect();
-    t.sort_by(f64::total_cmp);
-    t[t.len() / 2]
+    t.median_ms()
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

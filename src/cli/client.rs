@@ -120,6 +120,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     encoding: proto::SceneEncoding::File as i32,
                     options: Some(proto::RegisterOptions {
                         method: proto::Method::Unspecified as i32,
+                        non_finite: proto::NonFinite::Unspecified as i32,
                         max_instances: max_instances.unwrap_or(0),
                         min_confidence,
                     }),

@@ -7,30 +7,10 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use focusreg::focus::proposal::ProposalParams;
 use focusreg::learned::{FocusNetwork, MatchNetwork};
-use focusreg::pipeline::{FocusMethod, MatchMethod, Method as StageMethod, Pipeline, RegisterOptions};
+use focusreg::pipeline::{Loaded as Networks, Method, Pipeline, RegisterOptions, Resolved, resolve};
 
-/// Which focusing and matching stages to run.
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Method {
-    /// Point-pair focusing and point-pair matching, no training needed.
-    Geometric,
-    /// Learned 3DFMNet focusing (shipped weights) and point-pair matching.
-    Learned,
-    /// Point-pair focusing and the learned dual-masking matching network.
-    LearnedMatching,
-    /// The full learned 3DFMNet: learned focusing and learned matching.
-    LearnedFull,
-    /// Point-pair focusing; point-pair matching on the points the network's instance mask keeps.
-    Masked,
-    /// Learned focusing; point-pair matching on the points the instance mask keeps.
-    LearnedMasked,
-    /// Learned focusing first, point-pair focusing on what it left; point-pair matching.
-    Cascade,
-    /// The best measured combination whose parts are available here (see BENCHMARKS.md).
-    Auto,
-}
-
-/// The masks learned matching applies.
+/// The masks learned matching applies (`focusreg bench --match-masks`, the paper's
+/// dual-masking ablation).
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Masks {
     Both,
@@ -41,32 +21,19 @@ pub enum Masks {
     None,
 }
 
-impl Method {
-    /// The stages asked for: the service's [`StageMethod`] of the same name, or for `auto` the
-    /// best measured ones.
-    fn stages(self) -> (FocusMethod, MatchMethod) {
-        match self.stage_method() {
-            Some(m) => m.stages(),
-            None => (AUTO_FOCUS, AUTO_MATCH),
-        }
-    }
-
-    /// The pipeline's method with this value's name; `None` for `auto`.
-    fn stage_method(self) -> Option<StageMethod> {
-        let value = self.to_possible_value()?;
-        StageMethod::from_name(value.get_name())
+/// `--method` of `focusreg register`: the product's methods only (the research ones are
+/// `focusreg bench`'s).
+pub fn product_method(s: &str) -> Result<Method, String> {
+    match s.parse::<Method>() {
+        Ok(m) if m.is_product() => Ok(m),
+        Ok(m) => Err(format!("{m} is a research configuration, run by `focusreg bench --method {m}` only")),
+        Err(e) => Err(e.to_string()),
     }
 }
-
-/// What `auto` runs when the networks are available: the combination with the best dev-set MF.
-pub const AUTO_FOCUS: FocusMethod = focusreg::pipeline::AUTO_FOCUS;
-pub const AUTO_MATCH: MatchMethod = focusreg::pipeline::AUTO_MATCH;
 
 /// Registration options of the CLI.
 #[derive(Args, Debug, Clone)]
 pub struct RegisterArgs {
-    #[arg(long, value_enum, default_value_t = Method::Auto)]
-    pub method: Method,
     /// Most instances returned.
     #[arg(long, default_value_t = RegisterOptions::default().max_instances)]
     pub max_instances: usize,
@@ -82,35 +49,38 @@ pub struct RegisterArgs {
     /// Proposal ball radius in model radii.
     #[arg(long, default_value_t = ProposalParams::default().radius_factor)]
     pub proposal_radius: f64,
-    /// Learned matching only: which of its two masks select superpoints (the paper's
-    /// dual-masking ablation; `none` matches against every node of crop and model).
-    #[arg(long, value_enum, default_value_t = Masks::Both)]
-    pub match_masks: Masks,
-    /// Folder of the shipped networks (`focus/` and `match/` inside it).
-    #[arg(long, env = "FOCUSREG_MODELS_DIR", default_value = "models")]
-    pub models_dir: PathBuf,
+    /// Folder of the shipped networks (`focus/` and `match/` inside it); default: `models/`
+    /// here, beside the executable, or in the checkout it was built in.
+    #[arg(long, env = "FOCUSREG_MODELS_DIR")]
+    pub models_dir: Option<PathBuf>,
 }
 
-/// The pipeline a command runs, the stages its requests use, and the loaded networks (whose
+/// The pipeline a command runs, what its requests resolved to, and the loaded networks (whose
 /// model branches the command attaches to its prepared models).
 pub struct Loaded {
     pub pipeline: Pipeline,
-    pub focus: FocusMethod,
-    pub matching: MatchMethod,
+    pub resolved: Resolved,
     pub focus_net: Option<Arc<FocusNetwork>>,
     pub match_net: Option<Arc<MatchNetwork>>,
 }
 
 impl Loaded {
-    /// Attaches the model branches of the loaded networks to a prepared model.
-    pub fn attach(&self, model: &mut focusreg::model::PreparedModel) -> anyhow::Result<()> {
+    /// Computes the loaded networks' model branches of a prepared model now (they are
+    /// cached by the networks), so that the first scene's time does not include them.
+    pub fn attach(&self, model: &focusreg::model::PreparedModel) -> anyhow::Result<()> {
         if let Some(net) = &self.focus_net {
-            focusreg::learned::focuser::attach_model_features(model, net)?;
+            net.features_of(model)?;
         }
         if let Some(net) = &self.match_net {
-            focusreg::learned::matcher::attach_match_features(model, net)?;
+            net.features_of(model)?;
         }
         Ok(())
+    }
+
+    /// Request options with the resolved stages.
+    pub fn options(&self, args: &RegisterArgs) -> RegisterOptions {
+        let s = self.resolved.stages;
+        RegisterOptions { focus: s.focus, matching: s.matching, ..args.options() }
     }
 }
 
@@ -136,29 +106,34 @@ fn load_net<T>(
 }
 
 impl RegisterArgs {
-    /// The pipeline for `--method`. A learned stage fails clearly without its network; `auto`
-    /// falls back to the geometric stage (with a warning).
-    pub fn pipeline(&self) -> anyhow::Result<Loaded> {
-        let auto = self.method == Method::Auto;
-        let (focus, matching) = self.method.stages();
-        let (want_focus, want_match) = (focus.uses_network(), matching != MatchMethod::Geometric);
+    /// The pipeline for `method`, loading the networks it can use. An explicit learned method
+    /// fails clearly without its network; `auto` resolves to what loaded (with a warning).
+    pub fn pipeline(&self, method: Method, masks: Masks) -> anyhow::Result<Loaded> {
+        let auto = method == Method::Auto;
+        // What the best method auto could resolve to needs; explicit methods need their own.
+        let wanted = if auto {
+            resolve(Method::Auto, Networks { focus: true, matching: true })?.method.needs()
+        } else {
+            method.needs()
+        };
         let sessions = rayon::current_num_threads();
-        let focus_net = load_net(want_focus, auto, self.models_dir.join("focus"), "focusing", |d| {
+        let models_dir =
+            self.models_dir.clone().unwrap_or_else(focusreg::learned::runtime::default_models_dir);
+        let focus_net = load_net(wanted.focus, auto, models_dir.join("focus"), "focusing", |d| {
             FocusNetwork::load(d, sessions, 1)
         })?;
-        let masks = self.match_masks;
-        let match_net = load_net(want_match, auto, self.models_dir.join("match"), "matching", |d| {
+        let match_net = load_net(wanted.matching, auto, models_dir.join("match"), "matching", |d| {
             let mut net = MatchNetwork::load(d, sessions, 1)?;
             let m = &mut net.config.matching;
             m.use_instance_mask = matches!(masks, Masks::Both | Masks::Instance);
             m.use_overlap_mask = matches!(masks, Masks::Both | Masks::Overlap);
             Ok(net)
         })?;
+        let resolved =
+            resolve(method, Networks { focus: focus_net.is_some(), matching: match_net.is_some() })?;
         Ok(Loaded {
             pipeline: Pipeline::with_networks(focus_net.clone(), match_net.clone()),
-            // A stage whose network `auto` could not load runs geometrically.
-            focus: if focus_net.is_some() { focus } else { FocusMethod::Geometric },
-            matching: if match_net.is_some() { matching } else { MatchMethod::Geometric },
+            resolved,
             focus_net,
             match_net,
         })
@@ -181,10 +156,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn every_cli_method_but_auto_is_a_pipeline_method_of_the_same_name() {
-        for m in Method::value_variants() {
-            assert_eq!(m.stage_method().is_none(), *m == Method::Auto, "{m:?}");
+    fn register_takes_the_product_methods_only() {
+        for m in Method::ALL {
+            assert_eq!(product_method(m.name()).is_ok(), m.is_product(), "{m}");
         }
-        assert_eq!(Method::value_variants().len(), StageMethod::ALL.len() + 1);
+        assert!(product_method("learned-full").unwrap_err().contains("focusreg bench"));
+        assert!(product_method("neural").is_err());
     }
 }

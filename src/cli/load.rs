@@ -4,11 +4,12 @@
 //! C of `--concurrency`. Open loop (`--rate R,...`): requests are issued on a fixed schedule
 //! whatever the answers, and each latency is measured from its *scheduled* send time, so a
 //! stalled server cannot hide its stall (no coordinated omission). Every run is bounded by
-//! `--requests` and `--duration-s` per level. Reports throughput, latency percentiles, error
-//! and overload rates, the service overhead (client latency minus the server's compute
-//! stages) and, from /metrics, the server's batch-size histogram over the level (a delta of
-//! two scrapes); `--csv` writes one row per level, `--plot` a PNG of it, `--rss-csv` the
-//! server's resident memory over time (for soaks).
+//! `--requests` and `--duration-s` per level. Reports throughput, latency percentiles (HDR
+//! histograms, [`focusreg::stats`]), error and overload rates, the service overhead (client
+//! latency minus the server's compute stages) and, from two /metrics scrapes around the level,
+//! the server's CPU seconds per request and the throughput that puts as a ceiling on its cores
+//! (`cores / CPU-seconds per request`), and how close the level came to it. `--csv` writes one
+//! row per level, `--plot` a PNG of it, `--rss-csv` the server's resident memory over time.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -20,6 +21,7 @@ use focusreg::cloud::{ReadOptions, read_cloud};
 use focusreg::service::proto::registration_service_client::RegistrationServiceClient;
 use focusreg::service::proto::{self, register_request};
 use focusreg::service::scene_input::pack_xyz_f32;
+use focusreg::stats::Timings;
 use tokio::sync::Mutex;
 use tonic::transport::Channel;
 
@@ -28,7 +30,7 @@ pub struct Args {
     /// gRPC address of the server.
     #[arg(long, default_value = "http://127.0.0.1:50051")]
     server: String,
-    /// HTTP address of the same server, for reading batch sizes from /metrics.
+    /// HTTP address of the same server, for reading its CPU time and memory from /metrics.
     #[arg(long, default_value = "http://127.0.0.1:8080")]
     http: String,
     /// Model id to register against (upload it first).
@@ -97,17 +99,10 @@ pub struct LevelReport {
     pub p99: f64,
     pub overhead_p50: f64,
     pub queue_p50: f64,
-    pub mean_batch: Option<(f64, f64)>,
-    /// Batches per size bucket (`le` bound, count) over the level, for the scene and match queues.
-    pub batch_hist: Option<[Vec<(f64, f64)>; 2]>,
-}
-
-fn pct(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
+    /// The server's CPU seconds per answered request over the level.
+    pub cpu_s_per_request: f64,
+    /// Requests per second the server's cores allow at that cost.
+    pub cpu_ceiling_rps: f64,
 }
 
 async fn one(
@@ -143,94 +138,44 @@ async fn one(
     }
 }
 
-/// What a /metrics scrape says about batching: per queue (scene, match), the cumulative
-/// `focusreg_batch_size` buckets, count and sum.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct BatchScrape {
-    pub buckets: [Vec<(f64, f64)>; 2],
-    pub count: [f64; 2],
-    pub sum: [f64; 2],
+/// What a /metrics scrape says about the server process.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ProcessScrape {
+    pub cpu_seconds: f64,
+    pub cores: f64,
+    pub resident_bytes: f64,
 }
 
-const QUEUES: [&str; 2] = ["scene", "match"];
-
-/// Parses the batch-size histogram out of the Prometheus text format.
-pub fn parse_batch_scrape(text: &str) -> BatchScrape {
-    let mut out = BatchScrape::default();
-    for line in text.lines() {
-        let Some((series, value)) = line.rsplit_once(' ') else { continue };
-        let Ok(value) = value.trim().parse::<f64>() else { continue };
-        for (k, q) in QUEUES.iter().enumerate() {
-            let queue = format!("queue=\"{q}\"");
-            if series == format!("focusreg_batch_size_count{{{queue}}}") {
-                out.count[k] = value;
-            } else if series == format!("focusreg_batch_size_sum{{{queue}}}") {
-                out.sum[k] = value;
-            } else if let Some(labels) = series.strip_prefix("focusreg_batch_size_bucket{")
-                && labels.split(',').any(|l| l == queue)
-                && let Some(le) = labels.split(',').find_map(|l| l.strip_prefix("le=\""))
-            {
-                let le = le.trim_end_matches(['}', '"']);
-                let le = if le == "+Inf" { f64::INFINITY } else { le.parse().unwrap_or(f64::NAN) };
-                out.buckets[k].push((le, value));
-            }
-        }
-    }
-    out
-}
-
-impl BatchScrape {
-    /// Mean batch size per queue between two scrapes.
-    fn mean_since(&self, before: &BatchScrape) -> (f64, f64) {
-        let mean = |k: usize| {
-            let n = self.count[k] - before.count[k];
-            if n > 0.0 { (self.sum[k] - before.sum[k]) / n } else { f64::NAN }
-        };
-        (mean(0), mean(1))
-    }
-
-    /// Batches per bucket (not cumulative) between two scrapes, empty buckets left out.
-    pub fn histogram_since(&self, before: &BatchScrape) -> [Vec<(f64, f64)>; 2] {
-        std::array::from_fn(|k| {
-            let old = |le: f64| before.buckets[k].iter().find(|b| b.0 == le).map_or(0.0, |b| b.1);
-            let mut prev = 0.0;
-            let mut out = Vec::new();
-            for &(le, cum) in &self.buckets[k] {
-                let cum = cum - old(le);
-                if cum - prev > 0.0 {
-                    out.push((le, cum - prev));
-                }
-                prev = cum;
-            }
-            out
+/// The process figures of a Prometheus text scrape (parsed with `prometheus-parse`).
+pub fn parse_process(text: &str) -> anyhow::Result<ProcessScrape> {
+    let scrape = prometheus_parse::Scrape::parse(text.lines().map(|l| Ok(l.to_string())))
+        .context("the /metrics text does not parse")?;
+    let value = |name: &str| {
+        scrape.samples.iter().find(|s| s.metric == name).map(|s| match s.value {
+            prometheus_parse::Value::Gauge(v)
+            | prometheus_parse::Value::Counter(v)
+            | prometheus_parse::Value::Untyped(v) => v,
+            _ => f64::NAN,
         })
-    }
+    };
+    Ok(ProcessScrape {
+        cpu_seconds: value("focusreg_process_cpu_seconds").unwrap_or(f64::NAN),
+        cores: value("focusreg_cpu_cores").unwrap_or(f64::NAN),
+        resident_bytes: value("focusreg_process_resident_memory_bytes").unwrap_or(f64::NAN),
+    })
 }
 
-/// `le:count` pairs, e.g. `1:3 2:10 8:4` (batches of size 1; 2; 5-8).
-fn hist_text(h: &[(f64, f64)]) -> String {
-    h.iter().map(|(le, n)| format!("{le}:{n}")).collect::<Vec<_>>().join(" ")
-}
-
-async fn scrape(http: &str) -> Option<String> {
-    http_get(&format!("{}/metrics", http.trim_end_matches('/'))).await.ok()
-}
-
-/// A minimal HTTP/1.1 GET (the metrics endpoint only; no TLS, no redirects).
-async fn http_get(url: &str) -> anyhow::Result<String> {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let rest = url.strip_prefix("http://").context("only http:// URLs")?;
-    let (host, path) = rest.split_once('/').map_or((rest, "/".to_string()), |(h, p)| (h, format!("/{p}")));
-    let mut s = tokio::net::TcpStream::connect(host).await?;
-    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n").as_bytes())
-        .await?;
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).await?;
-    let text = String::from_utf8_lossy(&buf).into_owned();
-    let body = text.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default();
-    // Chunked transfer encoding: the numbers we look for sit inside the chunks unchanged,
-    // apart from chunk-size lines, which never start with "focusreg_".
-    Ok(body)
+/// `GET /metrics` of the server (a blocking HTTP client on the blocking pool).
+async fn scrape(http: &str) -> Option<ProcessScrape> {
+    let url = format!("{}/metrics", http.trim_end_matches('/'));
+    let text = tokio::task::spawn_blocking(move || -> anyhow::Result<String> {
+        Ok(ureq::get(&url).call()?.body_mut().read_to_string()?)
+    })
+    .await
+    .ok()?
+    .inspect_err(|e| eprintln!("warning: scraping /metrics: {e:#}"))
+    .ok()?;
+    parse_process(&text).inspect_err(|e| eprintln!("warning: {e:#}")).ok()
 }
 
 fn report(
@@ -238,12 +183,17 @@ fn report(
     (clients, rate): (Option<usize>, Option<f64>),
     samples: Vec<Sample>,
     wall_s: f64,
-    scrapes: Option<(BatchScrape, BatchScrape)>,
+    scrapes: Option<(ProcessScrape, ProcessScrape)>,
 ) -> LevelReport {
     let ok: Vec<&Sample> = samples.iter().filter(|s| s.ok).collect();
-    let mut lat: Vec<f64> = ok.iter().map(|s| s.latency_ms).collect();
-    let mut over: Vec<f64> = ok.iter().map(|s| s.latency_ms - s.compute_ms - s.queue_ms).collect();
-    let mut queue: Vec<f64> = ok.iter().map(|s| s.queue_ms).collect();
+    let lat: Timings = ok.iter().map(|s| s.latency_ms).collect();
+    // Overhead can be a little below zero (clocks of client and server differ): clamped.
+    let over: Timings = ok.iter().map(|s| (s.latency_ms - s.compute_ms - s.queue_ms).max(0.0)).collect();
+    let queue: Timings = ok.iter().map(|s| s.queue_ms).collect();
+    let cpu_s_per_request = scrapes
+        .filter(|_| !ok.is_empty())
+        .map_or(f64::NAN, |(b, a)| (a.cpu_seconds - b.cpu_seconds) / ok.len() as f64);
+    let cores = scrapes.map_or(f64::NAN, |(_, a)| a.cores);
     LevelReport {
         label,
         clients,
@@ -254,13 +204,13 @@ fn report(
         errors: samples.iter().filter(|s| !s.ok && !s.overloaded).count(),
         wall_s,
         throughput: ok.len() as f64 / wall_s,
-        p50: pct(&mut lat, 0.5),
-        p90: pct(&mut lat, 0.9),
-        p99: pct(&mut lat, 0.99),
-        overhead_p50: pct(&mut over, 0.5),
-        queue_p50: pct(&mut queue, 0.5),
-        mean_batch: scrapes.as_ref().map(|(b, a)| a.mean_since(b)),
-        batch_hist: scrapes.as_ref().map(|(b, a)| a.histogram_since(b)),
+        p50: lat.quantile_ms(0.5),
+        p90: lat.quantile_ms(0.9),
+        p99: lat.quantile_ms(0.99),
+        overhead_p50: over.quantile_ms(0.5),
+        queue_p50: queue.quantile_ms(0.5),
+        cpu_s_per_request,
+        cpu_ceiling_rps: cores / cpu_s_per_request,
     }
 }
 
@@ -295,12 +245,10 @@ async fn sample_rss(
     let mut tick = tokio::time::interval(every);
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         tick.tick().await;
-        if let Some(text) = scrape(&http).await
-            && let Some(v) =
-                text.lines().find_map(|l| l.strip_prefix("focusreg_process_resident_memory_bytes "))
-            && let Ok(v) = v.trim().parse::<f64>()
+        if let Some(p) = scrape(&http).await
+            && p.resident_bytes.is_finite()
         {
-            out.push((t0.elapsed().as_secs_f64(), v));
+            out.push((t0.elapsed().as_secs_f64(), p.resident_bytes));
         }
     }
     out
@@ -319,7 +267,7 @@ async fn level(
         (Some(c), _) => format!("{c} clients"),
         (None, r) => format!("rate {}/s", r.unwrap_or_default()),
     };
-    let before = scrape(&args.http).await.map(|t| parse_batch_scrape(&t));
+    let before = scrape(&args.http).await;
     let t0 = Instant::now();
     let samples = Arc::new(Mutex::new(Vec::new()));
     let mut tasks = Vec::new();
@@ -370,7 +318,7 @@ async fn level(
         let _ = t.await;
     }
     let wall = t0.elapsed().as_secs_f64();
-    let after = scrape(&args.http).await.map(|t| parse_batch_scrape(&t));
+    let after = scrape(&args.http).await;
     let samples = std::mem::take(&mut *samples.lock().await);
     report(label, (clients, rate), samples, wall, before.zip(after))
 }
@@ -464,17 +412,12 @@ pub fn rss_growth(samples: &[(f64, f64)]) -> Option<f64> {
 /// The CSV the plot and BENCHMARKS.md read.
 fn csv(reports: &[LevelReport]) -> String {
     let mut out = String::from(
-        "mode,clients,rate_rps,sent,ok,overloaded,errors,wall_s,throughput_rps,p50_ms,p90_ms,p99_ms,error_rate,overload_rate,overhead_p50_ms,queue_p50_ms,mean_batch_scene,mean_batch_match,batch_hist_scene,batch_hist_match\n",
+        "mode,clients,rate_rps,sent,ok,overloaded,errors,wall_s,throughput_rps,p50_ms,p90_ms,p99_ms,error_rate,overload_rate,overhead_p50_ms,queue_p50_ms,cpu_s_per_request,cpu_ceiling_rps,ceiling_share\n",
     );
     for r in reports {
-        let (bs, bm) = r.mean_batch.unwrap_or((f64::NAN, f64::NAN));
-        let (hs, hm) = r
-            .batch_hist
-            .as_ref()
-            .map_or((String::new(), String::new()), |h| (hist_text(&h[0]), hist_text(&h[1])));
         let sent = r.sent.max(1) as f64;
         out += &format!(
-            "{},{},{},{},{},{},{},{:.3},{:.3},{:.1},{:.1},{:.1},{:.4},{:.4},{:.2},{:.1},{:.2},{:.2},{},{}\n",
+            "{},{},{},{},{},{},{},{:.3},{:.3},{:.1},{:.1},{:.1},{:.4},{:.4},{:.2},{:.1},{:.4},{:.3},{:.3}\n",
             if r.clients.is_some() { "closed" } else { "open" },
             r.clients.map(|c| c.to_string()).unwrap_or_default(),
             r.rate.map(|c| c.to_string()).unwrap_or_default(),
@@ -491,19 +434,17 @@ fn csv(reports: &[LevelReport]) -> String {
             r.overloaded as f64 / sent,
             r.overhead_p50,
             r.queue_p50,
-            bs,
-            bm,
-            hs,
-            hm
+            r.cpu_s_per_request,
+            r.cpu_ceiling_rps,
+            r.throughput / r.cpu_ceiling_rps,
         );
     }
     out
 }
 
 fn print_row(r: &LevelReport) {
-    let (bs, bm) = r.mean_batch.unwrap_or((f64::NAN, f64::NAN));
     println!(
-        "{:>12}: {:>4} sent, {:>4} ok, {:>3} overloaded, {:>3} errors | {:6.2} req/s | p50 {:7.0} p90 {:7.0} p99 {:7.0} ms | overhead p50 {:5.2} ms | queue p50 {:6.0} ms | mean batch scene {:.2} match {:.2}",
+        "{:>12}: {:>4} sent, {:>4} ok, {:>3} overloaded, {:>3} errors | {:6.2} req/s | p50 {:7.0} p90 {:7.0} p99 {:7.0} ms | overhead p50 {:5.2} ms | queue p50 {:6.0} ms | {:.3} CPU-s/request, ceiling {:.2} req/s, {:.0}% of it",
         r.label,
         r.sent,
         r.ok,
@@ -515,57 +456,37 @@ fn print_row(r: &LevelReport) {
         r.p99,
         r.overhead_p50,
         r.queue_p50,
-        bs,
-        bm
+        r.cpu_s_per_request,
+        r.cpu_ceiling_rps,
+        100.0 * r.throughput / r.cpu_ceiling_rps
     );
-    if let Some(h) = &r.batch_hist {
-        println!(
-            "{:>12}  batch sizes (le:count) scene [{}] match [{}]",
-            "",
-            hist_text(&h[0]),
-            hist_text(&h[1])
-        );
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    const SCRAPE: &str = "# TYPE focusreg_batch_size histogram
-focusreg_batch_size_bucket{queue=\"match\",le=\"1\"} 2
-focusreg_batch_size_bucket{queue=\"match\",le=\"2\"} 5
-focusreg_batch_size_bucket{queue=\"match\",le=\"4\"} 5
-focusreg_batch_size_bucket{queue=\"match\",le=\"+Inf\"} 9
-focusreg_batch_size_sum{queue=\"match\"} 40
-focusreg_batch_size_count{queue=\"match\"} 9
-focusreg_batch_size_bucket{queue=\"scene\",le=\"1\"} 3
-focusreg_batch_size_bucket{queue=\"scene\",le=\"+Inf\"} 3
-focusreg_batch_size_sum{queue=\"scene\"} 3
-focusreg_batch_size_count{queue=\"scene\"} 3
-";
-
     #[test]
-    fn batch_histogram_is_the_difference_of_two_scrapes() {
-        let before = parse_batch_scrape(SCRAPE);
-        assert_eq!(before.count, [3.0, 9.0]);
-        assert_eq!(before.buckets[1].len(), 4);
-        let after = parse_batch_scrape(
-            &SCRAPE
-                .replace("le=\"1\"} 2", "le=\"1\"} 3")
-                .replace("le=\"2\"} 5", "le=\"2\"} 6")
-                .replace("le=\"4\"} 5", "le=\"4\"} 6")
-                .replace("le=\"+Inf\"} 9", "le=\"+Inf\"} 12")
-                .replace("sum{queue=\"match\"} 40", "sum{queue=\"match\"} 60")
-                .replace("count{queue=\"match\"} 9", "count{queue=\"match\"} 12"),
-        );
-        // Cumulative deltas 1, 1, 1, 3: one batch of size 1 and two above 4.
-        let h = after.histogram_since(&before);
-        assert_eq!(h[1], vec![(1.0, 1.0), (f64::INFINITY, 2.0)]);
-        assert!(h[0].is_empty());
-        let (scene, matching) = after.mean_since(&before);
-        assert!(scene.is_nan());
-        assert!((matching - 20.0 / 3.0).abs() < 1e-12);
+    fn the_process_figures_are_read_from_a_scrape() {
+        let text = "# HELP focusreg_process_cpu_seconds User and system CPU time.
+# TYPE focusreg_process_cpu_seconds gauge
+focusreg_process_cpu_seconds 12.5
+# HELP focusreg_cpu_cores Cores available to the process.
+# TYPE focusreg_cpu_cores gauge
+focusreg_cpu_cores 2
+# TYPE focusreg_requests_total counter
+focusreg_requests_total{rpc=\"Register\",code=\"ok\"} 7
+focusreg_process_resident_memory_bytes 123456789
+";
+        let p = parse_process(text).unwrap();
+        assert_eq!((p.cpu_seconds, p.cores, p.resident_bytes), (12.5, 2.0, 123456789.0));
+        // The ceiling: 2 cores at 0.5 CPU-s per request allow 4 requests per second.
+        let before = ProcessScrape { cpu_seconds: 10.0, ..p };
+        let samples = vec![Sample { latency_ms: 100.0, ok: true, ..Sample::default() }; 5];
+        let r = report("x".into(), (Some(1), None), samples, 2.0, Some((before, p)));
+        assert_eq!(r.cpu_s_per_request, 0.5);
+        assert_eq!(r.cpu_ceiling_rps, 4.0);
+        assert!((r.p50 - 100.0).abs() < 0.1);
     }
 
     #[test]

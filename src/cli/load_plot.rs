@@ -163,8 +163,8 @@ mod tests {
             p
         };
         let series =
-            [read_series(&csv("batch1.csv", 1.0)).unwrap(), read_series(&csv("batch8.csv", 1.3)).unwrap()];
-        assert_eq!(series[1].name, "batch8");
+            [read_series(&csv("before.csv", 1.0)).unwrap(), read_series(&csv("after.csv", 1.3)).unwrap()];
+        assert_eq!(series[1].name, "after");
         assert_eq!(series[0].points[3], [8.0, 8.0 / 9.0, 800.0, 1200.0]);
         let out = dir.path().join("plot.png");
         plot(&series, &out).unwrap();

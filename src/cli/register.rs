@@ -6,6 +6,7 @@ use anyhow::Context;
 use clap::Args as ClapArgs;
 use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
 use focusreg::model::{PrepareParams, PreparedModel};
+use focusreg::pipeline::Method;
 use focusreg::pipeline::overlay::write_overlay;
 
 #[derive(ClapArgs, Debug)]
@@ -23,6 +24,9 @@ pub struct Args {
     /// its pose, a colour each) as a binary PLY with colours, for MeshLab / CloudCompare.
     #[arg(long, value_name = "PLY")]
     overlay: Option<PathBuf>,
+    /// `auto` (the best measured stages whose networks are here), `geometric` or `cascade`.
+    #[arg(long, default_value = "auto", value_parser = super::common::product_method)]
+    method: Method,
     #[command(flatten)]
     opts: super::common::RegisterArgs,
 }
@@ -34,14 +38,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let model = PreparedModel::prepare(&mesh, &PrepareParams::default()).context("preparing the model")?;
     let scan =
         read_cloud(&args.scene, &read).with_context(|| format!("reading scene {}", args.scene.display()))?;
-    let loaded = args.opts.pipeline()?;
-    let mut model = model;
-    loaded.attach(&mut model)?;
-    let options = focusreg::pipeline::RegisterOptions {
-        focus: loaded.focus,
-        matching: loaded.matching,
-        ..args.opts.options()
-    };
+    let loaded = args.opts.pipeline(args.method, super::common::Masks::Both)?;
+    let model = std::sync::Arc::new(model);
+    loaded.attach(&model)?;
+    let options = loaded.options(&args.opts);
     let result = loaded.pipeline.register(&scan, &model, &options)?;
     if let Some(p) = &args.overlay {
         let poses: Vec<_> = result.instances.iter().map(|i| i.pose).collect();

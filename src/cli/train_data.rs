@@ -12,6 +12,7 @@ use nalgebra::Point3;
 
 use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
 use focusreg::dataset::BenchSet;
+use focusreg::deadline::Deadline;
 use focusreg::geometry::transform::{Pose, pose_from_row_major};
 use focusreg::learned::dataset::{write_inputs, write_targets};
 use focusreg::learned::focuser::{model_inputs, to_diameters};
@@ -19,7 +20,7 @@ use focusreg::learned::inputs::build;
 use focusreg::learned::targets::{Truth, focus_targets};
 use focusreg::learned::{FocusNetConfig, inputs::NetInputs};
 use focusreg::model::{PrepareParams, PreparedModel};
-use focusreg::pipeline::scene::prepare_scene;
+use focusreg::scene::prepare_scene;
 
 #[derive(Parser, Debug)]
 pub struct Args {
@@ -77,7 +78,7 @@ pub fn run(args: Args) -> Result<()> {
             let (model, model_inputs, syms) = &models[object];
             let scan = read_cloud(&entry.cloud_path(), &read)?;
             let labels = read_labels(&labels_path, scan.len())?;
-            let scene = match prepare_scene(&scan, model, true) {
+            let scene = match prepare_scene(&scan, model, true, Deadline::NONE) {
                 Ok(s) => s,
                 Err(e) => {
                     eprintln!("{}: skipped ({e})", entry.name);

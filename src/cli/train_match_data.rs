@@ -18,6 +18,7 @@ use rand_distr::{Distribution, Normal};
 use super::train_data::{read_labels, set_name};
 use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
 use focusreg::dataset::BenchSet;
+use focusreg::deadline::Deadline;
 use focusreg::focus::proposal::ProposalParams;
 use focusreg::geometry::ball_query::ball_query;
 use focusreg::geometry::kdtree::KdIndex;
@@ -29,7 +30,7 @@ use focusreg::learned::match_inputs::{MatchSide, crop_frame};
 use focusreg::learned::match_targets::match_targets;
 use focusreg::learned::npy::Array;
 use focusreg::model::{PrepareParams, PreparedModel};
-use focusreg::pipeline::scene::prepare_scene;
+use focusreg::scene::prepare_scene;
 
 #[derive(Parser, Debug)]
 pub struct Args {
@@ -85,7 +86,7 @@ pub fn run(args: Args) -> Result<()> {
             let (model, model_side) = &models[object];
             let scan = read_cloud(&entry.cloud_path(), &read)?;
             let labels = read_labels(&labels_path, scan.len())?;
-            let Ok(scene) = prepare_scene(&scan, model, true) else { continue };
+            let Ok(scene) = prepare_scene(&scan, model, true, Deadline::NONE) else { continue };
             // Each fine point takes the label of its nearest scan point.
             let scan_index = KdIndex::new(&scan.points);
             let fine_labels: Vec<i16> = scene

@@ -18,6 +18,9 @@ pub enum CloudError {
     UnknownFormat { hint: Option<Format> },
     #[error("{format} header, line {line}: {message}")]
     Header { format: Format, line: usize, message: String },
+    /// A header beyond [`HeaderCaps`](super::text::HeaderCaps): no real file comes near them.
+    #[error("{format} header: more than {limit} {what}; not a file any point cloud tool writes")]
+    HeaderLimit { format: Format, what: &'static str, limit: usize },
     #[error("{format}, line {line}: {message}")]
     Parse { format: Format, line: usize, message: String },
     /// Binary data that is present but inconsistent (a lying size, a bad list length, LZF
@@ -29,9 +32,9 @@ pub enum CloudError {
     #[error("{format}: the file declares {expected} {what} but holds {got}")]
     CountMismatch { format: Format, what: String, expected: u64, got: u64 },
     #[error(
-        "{format}: point {index}{} has a NaN or infinite coordinate; to drop such points (organized \
-         PCL/Kinect clouds mark missing pixels this way) read with ReadOptions.non_finite = \
-         NonFinite::Drop (not possible for meshes)",
+        "{format}: point {index}{} has a NaN or infinite coordinate (organised clouds from depth \
+         cameras and PCL mark missing pixels this way: register with non_finite=drop to drop such \
+         points; a mesh cannot drop vertices)",
         line.map(|l| format!(" (line {l})")).unwrap_or_default()
     )]
     NonFinite { format: Format, index: usize, line: Option<usize> },

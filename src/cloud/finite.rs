@@ -36,7 +36,7 @@ fn is_finite(v: Vector3<f32>) -> bool {
 }
 
 /// Applies the policy to a freshly read cloud: an error for `Reject` and for meshes, else the
-/// non-finite points (and their normals) are removed in place.
+/// non-finite points (and their normals) are removed in place. Returns how many were removed.
 pub(crate) fn apply(
     format: Format,
     first_bad: FirstBad,
@@ -44,11 +44,12 @@ pub(crate) fn apply(
     is_mesh: bool,
     points: &mut Vec<Point3<f32>>,
     normals: &mut Option<Vec<Vector3<f32>>>,
-) -> Result<(), CloudError> {
-    let Some(err) = first_bad.error(format) else { return Ok(()) };
+) -> Result<usize, CloudError> {
+    let Some(err) = first_bad.error(format) else { return Ok(0) };
     if is_mesh || policy == NonFinite::Reject {
         return Err(err);
     }
+    let before = points.len();
     match normals {
         None => points.retain(|p| is_finite(p.coords)),
         Some(ns) => {
@@ -64,7 +65,7 @@ pub(crate) fn apply(
             ns.truncate(kept);
         }
     }
-    Ok(())
+    Ok(before - points.len())
 }
 
 #[cfg(test)]
@@ -85,7 +86,7 @@ mod tests {
         let e = apply(Format::Pcd, bad, NonFinite::Reject, false, &mut pts.clone(), &mut ns.clone());
         assert!(matches!(e, Err(CloudError::NonFinite { index: 1, line: Some(11), .. })));
         assert!(apply(Format::Ply, bad, NonFinite::Drop, true, &mut pts.clone(), &mut ns.clone()).is_err());
-        apply(Format::Pcd, bad, NonFinite::Drop, false, &mut pts, &mut ns).unwrap();
+        assert_eq!(apply(Format::Pcd, bad, NonFinite::Drop, false, &mut pts, &mut ns).unwrap(), 2);
         assert_eq!(pts, vec![Point3::origin()]);
         assert_eq!(ns, Some(vec![Vector3::x()]));
     }

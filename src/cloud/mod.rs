@@ -193,26 +193,46 @@ impl Default for ReadOptions {
 /// Reads a cloud or mesh from memory; the format comes from the content, `hint` (usually the
 /// file extension) only breaks ties such as XYZ vs. OBJ text.
 pub fn read_bytes(bytes: &[u8], hint: Option<Format>, opts: &ReadOptions) -> Result<Shape, CloudError> {
+    read_bytes_counted(bytes, hint, opts).map(|d| d.shape)
+}
+
+/// What a read produced, and how many points [`NonFinite::Drop`] removed on the way.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decoded {
+    pub shape: Shape,
+    pub dropped_non_finite: usize,
+}
+
+/// [`read_bytes`], also counting the points dropped for NaN / infinite coordinates.
+pub fn read_bytes_counted(
+    bytes: &[u8],
+    hint: Option<Format>,
+    opts: &ReadOptions,
+) -> Result<Decoded, CloudError> {
     if bytes.is_empty() {
         return Err(CloudError::Empty { format: hint });
     }
-    read_format(bytes, detect_format(bytes, hint)?, opts)
+    read_format_counted(bytes, detect_format(bytes, hint)?, opts)
 }
 
 /// Reads bytes as one given format, without detection (what the per-format fuzz targets
 /// drive); an empty result is an error like in [`read_bytes`].
 pub fn read_format(bytes: &[u8], format: Format, opts: &ReadOptions) -> Result<Shape, CloudError> {
-    let shape = match format {
-        Format::Ply => ply::read(bytes, opts)?,
-        Format::Stl => Shape::Mesh(stl::read(bytes, opts)?),
-        Format::Obj => obj::read(bytes, opts)?,
-        Format::Pcd => Shape::Cloud(pcd::read(bytes, opts)?),
-        Format::Xyz => Shape::Cloud(xyz::read(bytes, opts)?),
+    read_format_counted(bytes, format, opts).map(|d| d.shape)
+}
+
+fn read_format_counted(bytes: &[u8], format: Format, opts: &ReadOptions) -> Result<Decoded, CloudError> {
+    let (shape, dropped_non_finite) = match format {
+        Format::Ply => ply::read_counted(bytes, opts)?,
+        Format::Stl => (Shape::Mesh(stl::read(bytes, opts)?), 0),
+        Format::Obj => obj::read_counted(bytes, opts)?,
+        Format::Pcd => pcd::read_counted(bytes, opts).map(|(c, n)| (Shape::Cloud(c), n))?,
+        Format::Xyz => xyz::read_counted(bytes, opts).map(|(c, n)| (Shape::Cloud(c), n))?,
     };
     if shape.num_points() == 0 {
         return Err(CloudError::Empty { format: Some(format) });
     }
-    Ok(shape)
+    Ok(Decoded { shape, dropped_non_finite })
 }
 
 /// Reads a file; see [`read_bytes`]. The extension is used only as a hint.

@@ -63,8 +63,13 @@ impl NormalMap {
     }
 }
 
-/// Reads an OBJ file: a mesh when it has faces, else a cloud of its `v` lines.
+#[cfg(test)]
 pub(crate) fn read(bytes: &[u8], opts: &ReadOptions) -> Result<Shape, CloudError> {
+    read_counted(bytes, opts).map(|(s, _)| s)
+}
+
+/// Reads an OBJ file: a mesh when it has faces, else a cloud of its `v` lines.
+pub(crate) fn read_counted(bytes: &[u8], opts: &ReadOptions) -> Result<(Shape, usize), CloudError> {
     let mut vertices: Vec<Point3<f32>> = Vec::new();
     let mut normals: Vec<Vector3<f32>> = Vec::new();
     let mut faces: Vec<[u32; 3]> = Vec::new();
@@ -149,12 +154,13 @@ pub(crate) fn read(bytes: &[u8], opts: &ReadOptions) -> Result<Shape, CloudError
     }
     let is_mesh = !faces.is_empty();
     let mut normals = map.resolve(vertices.len(), normals, is_mesh);
-    finite::apply(F, first_bad, opts.non_finite, is_mesh, &mut vertices, &mut normals)?;
-    Ok(if is_mesh {
+    let dropped = finite::apply(F, first_bad, opts.non_finite, is_mesh, &mut vertices, &mut normals)?;
+    let shape = if is_mesh {
         Shape::Mesh(Mesh { vertices, normals, faces })
     } else {
         Shape::Cloud(PointCloud { points: vertices, normals })
-    })
+    };
+    Ok((shape, dropped))
 }
 
 /// One face corner `v`, `v/vt`, `v//vn` or `v/vt/vn`, resolved to 0-based (vertex, normal).

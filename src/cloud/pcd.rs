@@ -10,7 +10,7 @@ use nalgebra::{Point3, Vector3};
 
 use super::finite::{self, FirstBad};
 use super::scalar::Scalar;
-use super::text::{Lines, clip, utf8};
+use super::text::{HeaderCaps, Lines, clip, utf8};
 use super::write_util::{buffered, check_normals, finish};
 use super::{CloudError, Format, PointCloud, ReadOptions, lzf_block};
 
@@ -72,7 +72,9 @@ fn parse_header(bytes: &[u8], opts: &ReadOptions) -> Result<Header, CloudError> 
     let (mut names, mut sizes, mut types, mut counts) = (None::<Vec<String>>, None::<Vec<usize>>, None, None);
     let (mut width, mut height, mut points) = (None::<u64>, None::<u64>, None::<u64>);
     let mut field_line = 1;
+    let caps = HeaderCaps::default();
     let encoding = loop {
+        caps.check_bytes(F, lines.offset())?;
         let Some((no, raw)) = lines.next() else {
             return Err(CloudError::header(F, lines.next_no(), "the header has no DATA line"));
         };
@@ -86,7 +88,9 @@ fn parse_header(bytes: &[u8], opts: &ReadOptions) -> Result<Header, CloudError> 
         match key {
             "VERSION" | "VIEWPOINT" => {}
             "FIELDS" => {
-                names = Some(tok.map(str::to_string).collect());
+                let fields: Vec<String> = tok.map(str::to_string).collect();
+                caps.check_properties(F, fields.len())?;
+                names = Some(fields);
                 field_line = no;
             }
             "SIZE" => sizes = Some(values::<usize>(tok, no, key)?),
@@ -196,8 +200,13 @@ fn layout(h: &Header) -> Result<Layout, CloudError> {
     Ok(Layout { xyz, normal: find(["normal_x", "normal_y", "normal_z"])? })
 }
 
-/// Reads a PCD file as a cloud.
+#[cfg(test)]
 pub(crate) fn read(bytes: &[u8], opts: &ReadOptions) -> Result<PointCloud, CloudError> {
+    read_counted(bytes, opts).map(|(c, _)| c)
+}
+
+/// Reads a PCD file as a cloud.
+pub(crate) fn read_counted(bytes: &[u8], opts: &ReadOptions) -> Result<(PointCloud, usize), CloudError> {
     let h = parse_header(bytes, opts)?;
     let layout = layout(&h)?;
     let mut points = Vec::new();
@@ -252,8 +261,8 @@ pub(crate) fn read(bytes: &[u8], opts: &ReadOptions) -> Result<PointCloud, Cloud
             }
         }
     }
-    finite::apply(F, first_bad, opts.non_finite, false, &mut points, &mut normals)?;
-    Ok(PointCloud { points, normals })
+    let dropped = finite::apply(F, first_bad, opts.non_finite, false, &mut points, &mut normals)?;
+    Ok((PointCloud { points, normals }, dropped))
 }
 
 /// The `binary_compressed` block: u32 compressed size, u32 uncompressed size, LZF data.
@@ -477,7 +486,7 @@ mod tests {
         t += "1 1 1\nnan nan nan\n2 2 2\nNaN NaN NaN\n";
         match read(t.as_bytes(), &opts()) {
             Err(e @ CloudError::NonFinite { index: 1, line: Some(13), .. }) => {
-                assert!(e.to_string().contains("NonFinite::Drop"), "{e}");
+                assert!(e.to_string().contains("non_finite=drop"), "{e}");
             }
             other => panic!("{other:?}"),
         }

@@ -6,10 +6,11 @@
 use std::io::{self, Write};
 
 use nalgebra::{Point3, Vector3};
+use rustc_hash::FxHashSet;
 
 use super::finite::{self, FirstBad};
 use super::scalar::Scalar;
-use super::text::{Lines, clip, utf8};
+use super::text::{HeaderCaps, Lines, clip, utf8};
 use super::write_util::{buffered, check_faces, check_normals, finish, invalid};
 use super::{CloudError, Format, Mesh, PointCloud, ReadOptions, Shape};
 
@@ -73,14 +74,23 @@ struct Header {
     body_line: usize,
 }
 
+/// Parses the header in one pass, linear in its length: names already seen are kept in hash
+/// sets (a list scan per line made a 200 000-property header cost minutes of CPU), and the
+/// header's size, element count and property count are capped ([`HeaderCaps`]).
 fn parse_header(bytes: &[u8]) -> Result<Header, CloudError> {
+    let caps = HeaderCaps::default();
     let mut lines = Lines::new(bytes, 0, 1);
     if !matches!(lines.next(), Some((_, b"ply"))) {
         return Err(CloudError::header(F, 1, "missing the 'ply' magic line"));
     }
     let mut encoding = None;
     let mut elements: Vec<Element> = Vec::new();
+    let mut element_names: FxHashSet<String> = FxHashSet::default();
+    // Property names of the last element (the only one properties can still be added to).
+    let mut prop_names: FxHashSet<String> = FxHashSet::default();
+    let mut num_props = 0usize;
     loop {
+        caps.check_bytes(F, lines.offset())?;
         let Some((no, raw)) = lines.next() else {
             return Err(CloudError::header(F, lines.next_no(), "the header has no end_header line"));
         };
@@ -115,9 +125,11 @@ fn parse_header(bytes: &[u8]) -> Result<Header, CloudError> {
                 let count = count.parse::<u64>().map_err(|_| {
                     CloudError::header(F, no, format!("element count '{}' is not a number", clip(count)))
                 })?;
-                if elements.iter().any(|e| e.name == name) {
+                if !element_names.insert(name.to_string()) {
                     return Err(CloudError::header(F, no, format!("a second '{}' element", clip(name))));
                 }
+                caps.check_elements(F, element_names.len())?;
+                prop_names.clear();
                 elements.push(Element { name: name.to_string(), count, props: Vec::new(), line: no });
             }
             "property" => {
@@ -142,9 +154,11 @@ fn parse_header(bytes: &[u8]) -> Result<Header, CloudError> {
                     Kind::Scalar(ty(first)?)
                 };
                 let name = tok.next().ok_or_else(|| CloudError::header(F, no, "property without a name"))?;
-                if element.prop(name).is_some() {
+                if !prop_names.insert(name.to_string()) {
                     return Err(CloudError::header(F, no, format!("a second property '{}'", clip(name))));
                 }
+                num_props += 1;
+                caps.check_properties(F, num_props)?;
                 element.props.push(Property { name: name.to_string(), kind });
             }
             other => {
@@ -223,8 +237,13 @@ impl FaceSink<'_> {
     }
 }
 
-/// Reads a PLY file: a mesh when it has at least one face, else a cloud.
+#[cfg(test)]
 pub(crate) fn read(bytes: &[u8], opts: &ReadOptions) -> Result<Shape, CloudError> {
+    read_counted(bytes, opts).map(|(s, _)| s)
+}
+
+/// Reads a PLY file: a mesh when it has at least one face, else a cloud.
+pub(crate) fn read_counted(bytes: &[u8], opts: &ReadOptions) -> Result<(Shape, usize), CloudError> {
     let header = parse_header(bytes)?;
     let vertex = header
         .elements
@@ -269,12 +288,14 @@ pub(crate) fn read(bytes: &[u8], opts: &ReadOptions) -> Result<Shape, CloudError
         PlyEncoding::BinaryBigEndian => read_binary(bytes, true, &ctx, &mut out)?,
     }
     let is_mesh = !out.faces.is_empty();
-    finite::apply(F, out.first_bad, opts.non_finite, is_mesh, &mut out.points, &mut out.normals)?;
-    Ok(if is_mesh {
+    let dropped =
+        finite::apply(F, out.first_bad, opts.non_finite, is_mesh, &mut out.points, &mut out.normals)?;
+    let shape = if is_mesh {
         Shape::Mesh(Mesh { vertices: out.points, normals: out.normals, faces: out.faces })
     } else {
         Shape::Cloud(PointCloud { points: out.points, normals: out.normals })
-    })
+    };
+    Ok((shape, dropped))
 }
 
 struct Ctx<'a> {
@@ -893,6 +914,59 @@ property list int float colour";
         assert!(
             write_coloured_cloud(Vec::new(), &cloud(3, false), &[[0; 3]; 2], PlyEncoding::Ascii).is_err()
         );
+    }
+
+    /// A header of `props` distinct properties on one vertex element.
+    fn wide_header(props: usize) -> Vec<u8> {
+        let mut h = String::from("format binary_little_endian 1.0\nelement vertex 1\n");
+        h.push_str("property float x\nproperty float y\nproperty float z\n");
+        for i in 0..props {
+            h.push_str(&format!("property uchar p{i}\n"));
+        }
+        ply(h.trim_end(), &[0u8; 12 + 1024])
+    }
+
+    #[test]
+    fn hostile_headers_hit_the_caps_with_a_typed_error() {
+        // Many properties (the quadratic header of the probe was 200 000 of them in 4.5 MB).
+        for props in [2_000, 200_000] {
+            match read(&wide_header(props), &opts()) {
+                Err(CloudError::HeaderLimit { what, .. }) => assert!(what == "properties" || what == "bytes"),
+                other => panic!("{props} properties: {:?}", other.map(|s| s.num_points())),
+            }
+        }
+        // Many elements.
+        let mut h = String::from(
+            "format ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n",
+        );
+        for i in 0..100 {
+            h.push_str(&format!("element e{i} 0\n"));
+        }
+        assert!(matches!(
+            read(&ply(h.trim_end(), b"1 2 3\n"), &opts()),
+            Err(CloudError::HeaderLimit { what: "elements", .. })
+        ));
+        // A header of comments that never ends.
+        let endless = format!("ply\nformat ascii 1.0\n{}", "comment padding padding\n".repeat(10_000));
+        assert!(matches!(
+            read(endless.as_bytes(), &opts()),
+            Err(CloudError::HeaderLimit { what: "bytes", .. })
+        ));
+        // Within the caps, every property is still read and stepped over.
+        let Shape::Cloud(c) = read(&wide_header(1_000), &opts()).unwrap() else { panic!("a cloud") };
+        assert_eq!(c.points, vec![Point3::origin()]);
+    }
+
+    #[test]
+    fn duplicate_names_are_still_refused() {
+        let twice = "format ascii 1.0\nelement vertex 1\nproperty float x\nproperty float x";
+        assert!(matches!(read(&ply(twice, b"1 2\n"), &opts()), Err(CloudError::Header { .. })));
+        let elements = "format ascii 1.0\nelement vertex 0\nelement vertex 0";
+        assert!(matches!(read(&ply(elements, b""), &opts()), Err(CloudError::Header { .. })));
+        // The same property name on two elements is fine.
+        let ok = "format ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n\
+                  element other 1\nproperty float x";
+        assert_eq!(read(&ply(ok, b"1 2 3\n4\n"), &opts()).unwrap().num_points(), 1);
     }
 
     #[test]

@@ -71,6 +71,43 @@ pub(crate) fn number<T: FromStr>(format: Format, line_no: usize, token: &str) ->
         .map_err(|_| CloudError::parse(format, line_no, format!("'{}' is not a number", clip(token))))
 }
 
+/// Bounds on the text headers of PLY and PCD. Real headers are a few hundred bytes with a
+/// handful of elements and properties (PCL, Open3D, CloudCompare, MeshLab write under 4 KiB);
+/// these caps are far above that and keep a hostile header from costing more than a
+/// millisecond of parsing.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct HeaderCaps {
+    pub bytes: usize,
+    pub elements: usize,
+    /// Properties (PLY) or fields (PCD), over the whole header.
+    pub properties: usize,
+}
+
+impl Default for HeaderCaps {
+    fn default() -> Self {
+        Self { bytes: 64 * 1024, elements: 64, properties: 1024 }
+    }
+}
+
+impl HeaderCaps {
+    /// The header has reached byte `offset` without ending.
+    pub(crate) fn check_bytes(&self, format: Format, offset: usize) -> Result<(), CloudError> {
+        cap(format, "bytes", offset, self.bytes)
+    }
+
+    pub(crate) fn check_elements(&self, format: Format, n: usize) -> Result<(), CloudError> {
+        cap(format, "elements", n, self.elements)
+    }
+
+    pub(crate) fn check_properties(&self, format: Format, n: usize) -> Result<(), CloudError> {
+        cap(format, "properties", n, self.properties)
+    }
+}
+
+fn cap(format: Format, what: &'static str, n: usize, limit: usize) -> Result<(), CloudError> {
+    if n > limit { Err(CloudError::HeaderLimit { format, what, limit }) } else { Ok(()) }
+}
+
 /// A token shortened for messages (garbage lines can be megabytes long).
 pub(crate) fn clip(token: &str) -> String {
     if token.chars().count() <= 40 {

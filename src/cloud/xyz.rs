@@ -16,8 +16,13 @@ const F: Format = Format::Xyz;
 /// How far from 1 a normal's length may be (text rounding of unit vectors).
 const UNIT_TOLERANCE: f32 = 1e-3;
 
-/// Reads an XYZ file.
+#[cfg(test)]
 pub(crate) fn read(bytes: &[u8], opts: &ReadOptions) -> Result<PointCloud, CloudError> {
+    read_counted(bytes, opts).map(|(c, _)| c)
+}
+
+/// Reads an XYZ file.
+pub(crate) fn read_counted(bytes: &[u8], opts: &ReadOptions) -> Result<(PointCloud, usize), CloudError> {
     let mut points = Vec::new();
     let mut normals = Vec::new();
     let mut all_unit = true;
@@ -66,8 +71,8 @@ pub(crate) fn read(bytes: &[u8], opts: &ReadOptions) -> Result<PointCloud, Cloud
         }
     }
     let mut normals = (columns.map(|c| c.0) == Some(6) && all_unit).then_some(normals);
-    finite::apply(F, first_bad, opts.non_finite, false, &mut points, &mut normals)?;
-    Ok(PointCloud { points, normals })
+    let dropped = finite::apply(F, first_bad, opts.non_finite, false, &mut points, &mut normals)?;
+    Ok((PointCloud { points, normals }, dropped))
 }
 
 /// Writes `x y z` (or `x y z nx ny nz`) lines; values are printed to round-trip exactly.

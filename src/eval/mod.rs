@@ -16,14 +16,15 @@
 //!   predictions, and counted ([`PredictionFault`]).
 //!
 //! To agree bit for bit, the arithmetic follows the Python code operation by operation on the raw
-//! numbers ([`arith`]), and JSON is read with correctly rounded numbers and Python's leniencies
-//! ([`pyjson`]). Python 3.12 changed how `sum()` adds floats; [`Summation`] selects either.
+//! numbers ([`arith`]), and JSON is read with correctly rounded numbers (serde_json's
+//! `float_roundtrip`) and Python's leniencies for what a field holds ([`predictions`]). Python
+//! 3.12 changed how `sum()` adds floats; [`Summation`] selects either. One deliberate
+//! difference: a `NaN` / `Infinity` literal, which is not JSON, makes its file faulty here.
 
 pub mod arith;
 pub mod centers;
 mod error;
 pub mod predictions;
-pub mod pyjson;
 pub mod report;
 pub mod score;
 
@@ -94,27 +95,26 @@ pub fn evaluate_with(
     Ok(EvalReport::new(*opts, scenes))
 }
 
-/// models.json and gt.json read again with correctly rounded numbers (the dataset layer's serde
-/// reader can be one ulp off on 17-digit numbers, where Python is not).
+/// The set's models, with the scenes' ground truth read on demand.
 struct ExactModels {
     set: BenchSet,
 }
 
 impl ExactModels {
     fn read(set: &BenchSet) -> Result<Self, EvalError> {
-        let models = pyjson::read_exact(&set.root.join("models").join("models.json"))?;
-        Ok(Self { set: BenchSet { models, ..set.clone() } })
+        Ok(Self { set: set.clone() })
     }
 
     /// The object name and the prepared ground truth of a scene.
     fn truth(&self, entry: &SceneEntry, opts: &EvalOptions) -> Result<(String, SceneTruth), EvalError> {
         let path = entry.gt_path();
-        let raw = pyjson::read_value(&path)?;
+        let raw: serde_json::Value = crate::dataset::read_json(&path)?;
         if raw.get("instances").is_none() {
             return Err(EvalError::NoInstances(path.display().to_string()));
         }
-        let gt: SceneGt = serde_json::from_value(raw.to_serde()).map_err(|e| {
-            crate::dataset::DatasetError::Json { path: path.display().to_string(), source: e }
+        let gt: SceneGt = serde_json::from_value(raw).map_err(|e| crate::dataset::DatasetError::Json {
+            path: path.display().to_string(),
+            source: e,
         })?;
         let (name, model): (&str, &ModelInfo) = self.set.model_for(&entry.name, &gt)?;
         Ok((gt.object_name(), SceneTruth::new(&entry.name, &gt, name, model, opts)?))

@@ -7,86 +7,18 @@
 //!  "timing_ms": {"total": float, ...}}
 //! ```
 //!
-//! Writers use [`PredictionFile`] (serde). The evaluator reads files with
+//! The file is the pipeline's output type ([`PredictionFile`], serde); writers use it. The evaluator reads files with
 //! [`read_for_scoring`], which follows evaluate.py's reading rules instead of serde's:
 //! a missing `confidence` is 0, numeric strings and booleans count as numbers (Python's
 //! `float()`), a pose may be 16 numbers or a 4x4 nested list, and anything else makes the
 //! whole scene *failed*.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
-use serde::{Deserialize, Serialize};
-use serde_json::{Map, Value as JsonValue};
+use serde_json::Value;
 
 use super::arith::Mat4;
-use super::error::EvalError;
-use super::pyjson::{self, Value};
-use crate::dataset::{read_json, write_json};
-use crate::geometry::transform::{Pose, PoseError, pose_from_row_major, pose_to_row_major};
-
-/// One predicted instance.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct Prediction {
-    /// Model to scene, row-major 4x4.
-    pub pose: [f64; 16],
-    /// Higher is more certain; the evaluator matches predictions in decreasing order.
-    #[serde(default)]
-    pub confidence: f64,
-    /// Centre of the instance in the scene (metres), e.g. the focus point it was found from.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub center: Option<[f64; 3]>,
-    /// Fraction of the model's correspondences that are inliers of the pose.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub inlier_ratio: Option<f64>,
-    #[serde(flatten)]
-    pub extra: Map<String, JsonValue>,
-}
-
-impl Prediction {
-    pub fn new(pose: &Pose, confidence: f64) -> Self {
-        Self {
-            pose: pose_to_row_major(pose),
-            confidence,
-            center: None,
-            inlier_ratio: None,
-            extra: Map::new(),
-        }
-    }
-
-    /// The pose as a rigid transform (fails when the 16 numbers are not one).
-    pub fn rigid_pose(&self) -> Result<Pose, PoseError> {
-        pose_from_row_major(&self.pose)
-    }
-}
-
-/// All predictions for one scene.
-#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
-pub struct PredictionFile {
-    pub instances: Vec<Prediction>,
-    /// Wall time per stage in milliseconds (`"total"`, ...), for reports.
-    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
-    pub timing_ms: BTreeMap<String, f64>,
-    #[serde(flatten)]
-    pub extra: Map<String, JsonValue>,
-}
-
-impl PredictionFile {
-    /// Reads a file strictly (serde); the evaluator uses [`read_for_scoring`] instead.
-    pub fn read(path: &Path) -> Result<Self, EvalError> {
-        Ok(read_json(path)?)
-    }
-
-    /// Writes the file (a non-finite number is written as `null`, which the evaluator rejects).
-    pub fn write(&self, path: &Path) -> Result<(), EvalError> {
-        Ok(write_json(path, self)?)
-    }
-
-    /// The file name of a scene's predictions inside a prediction folder.
-    pub fn path_for(pred_dir: &Path, scene: &str) -> std::path::PathBuf {
-        pred_dir.join(format!("{scene}.json"))
-    }
-}
+pub use crate::pipeline::output::{Prediction, PredictionFile};
 
 /// A prediction as the scorer sees it: the raw 16 numbers and the confidence.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -108,8 +40,10 @@ pub enum PredictionFault {
     Unreadable(String),
     #[error("not UTF-8")]
     NotUtf8,
-    #[error(transparent)]
-    Json(#[from] pyjson::ParseError),
+    /// Not JSON (a `NaN` or `Infinity` literal included: JSON has none, and a prediction
+    /// with a non-finite number is a faulty prediction, whatever Python's reader accepts).
+    #[error("invalid JSON: {0}")]
+    Json(String),
     #[error("the top level is not an object")]
     TopNotObject,
     #[error("\"instances\" is not a list")]
@@ -136,7 +70,7 @@ pub fn read_for_scoring(path: &Path) -> Result<Vec<ScoredPrediction>, Prediction
 /// Parses the bytes of a prediction file the way evaluate.py does.
 pub fn parse_for_scoring(bytes: &[u8]) -> Result<Vec<ScoredPrediction>, PredictionFault> {
     let text = std::str::from_utf8(bytes).map_err(|_| PredictionFault::NotUtf8)?;
-    let top = pyjson::parse(text)?;
+    let top: Value = serde_json::from_str(text).map_err(|e| PredictionFault::Json(e.to_string()))?;
     if !matches!(top, Value::Object(_)) {
         return Err(PredictionFault::TopNotObject);
     }
@@ -145,9 +79,9 @@ pub fn parse_for_scoring(bytes: &[u8]) -> Result<Vec<ScoredPrediction>, Predicti
     let items: &[Value] = match top.get("instances") {
         None => &[],
         Some(Value::Array(a)) => a,
-        Some(Value::Str(s)) if s.is_empty() => &[],
+        Some(Value::String(s)) if s.is_empty() => &[],
         Some(Value::Object(m)) if m.is_empty() => &[],
-        Some(Value::Str(_) | Value::Object(_)) => return Err(PredictionFault::InstanceNotObject(0)),
+        Some(Value::String(_) | Value::Object(_)) => return Err(PredictionFault::InstanceNotObject(0)),
         Some(_) => return Err(PredictionFault::InstancesNotList),
     };
     let mut out = Vec::with_capacity(items.len());
@@ -183,13 +117,13 @@ fn flatten_pose(pose: &Value, i: usize) -> Result<Mat4, PredictionFault> {
             }
         }
         // Iterating a str yields its characters, a dict its keys; each goes through float().
-        Value::Str(s) => {
+        Value::String(s) => {
             for c in s.chars() {
                 flat.push(py_float_str(c.encode_utf8(&mut [0; 4])).ok_or(bad.clone())?);
             }
         }
         Value::Object(m) => {
-            for (k, _) in m {
+            for k in m.keys() {
                 flat.push(py_float_str(k).ok_or(bad.clone())?);
             }
         }
@@ -198,12 +132,13 @@ fn flatten_pose(pose: &Value, i: usize) -> Result<Mat4, PredictionFault> {
     flat.try_into().map_err(|v: Vec<f64>| PredictionFault::PoseLength(i, v.len()))
 }
 
-/// Python's `float(v)` of a JSON value; `None` where Python raises.
+/// Python's `float(v)` of a JSON value; `None` where Python raises. (Numbers are read
+/// correctly rounded: serde_json's `float_roundtrip`.)
 pub fn py_float(v: &Value) -> Option<f64> {
     match v {
-        Value::Int(_) | Value::Number(_) => v.as_f64(),
+        Value::Number(n) => n.as_f64(),
         Value::Bool(b) => Some(if *b { 1.0 } else { 0.0 }),
-        Value::Str(s) => py_float_str(s),
+        Value::String(s) => py_float_str(s),
         Value::Null | Value::Array(_) | Value::Object(_) => None,
     }
 }
@@ -236,6 +171,7 @@ pub fn py_float_str(s: &str) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::Pose;
 
     fn one(text: &str) -> Result<Vec<ScoredPrediction>, PredictionFault> {
         parse_for_scoring(text.as_bytes())
@@ -257,14 +193,21 @@ mod tests {
 
     #[test]
     fn python_leniencies() {
-        // Missing confidence is 0; booleans and numeric strings are numbers; NaN literal is read.
+        // Missing confidence is 0; booleans and numeric strings are numbers.
         let v = one(&format!(r#"{{"instances": [{{"pose": {FLAT}}}, {{"pose": {FLAT}, "confidence": true}},
-                                 {{"pose": {FLAT}, "confidence": " 1_0.5 "}}, {{"pose": {FLAT}, "confidence": NaN}}]}}"#))
+                                 {{"pose": {FLAT}, "confidence": " 1_0.5 "}}, {{"pose": {FLAT}, "confidence": "nan"}}]}}"#))
         .unwrap();
         assert_eq!(v[0].confidence, 0.0);
         assert_eq!(v[1].confidence, 1.0);
         assert_eq!(v[2].confidence, 10.5);
         assert!(v[3].confidence.is_nan());
+        // A NaN literal is not JSON: the prediction is faulty.
+        let nan = one(&format!(r#"{{"instances": [{{"pose": {FLAT}, "confidence": NaN}}]}}"#));
+        assert!(matches!(nan, Err(PredictionFault::Json(_))), "{nan:?}");
+        // 17-digit numbers are read exactly (what Python's reader gives).
+        let x = 0.1f64 + 7.0 * 1.2345678901234567e-4;
+        let v = one(&format!(r#"{{"instances": [{{"pose": {FLAT}, "confidence": {x:?}}}]}}"#)).unwrap();
+        assert_eq!(v[0].confidence, x);
         assert!(one("{}").unwrap().is_empty());
         assert!(one(r#"{"instances": []}"#).unwrap().is_empty());
         assert!(one(r#"{"instances": ""}"#).unwrap().is_empty());

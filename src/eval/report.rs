@@ -257,7 +257,8 @@ mod tests {
         assert_eq!(j["per_object"]["a"]["MP"], 0.75);
         assert_eq!(j["errors"]["b_0"], "no prediction file");
         let row = j["scenes"][2].as_object().unwrap();
-        let keys: Vec<&str> = row.keys().map(String::as_str).collect();
+        let mut keys: Vec<&str> = row.keys().map(String::as_str).collect();
+        keys.sort();
         let mut expect = vec![
             "targets",
             "predictions",

@@ -9,6 +9,7 @@ use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 
 use super::ppf::{PpfTable, alpha_of, local_frame, pair_feature, vote_pose};
+use crate::deadline::{Deadline, Expired};
 use crate::geometry::{KdIndex, Pose};
 
 /// Scene side of a vote: oriented points and an index over them.
@@ -60,15 +61,22 @@ pub fn vote(
     model: &VoteModel<'_>,
     refs: &[usize],
     params: &VoteParams,
-) -> Vec<RefVote> {
+    deadline: Deadline,
+) -> Result<Vec<RefVote>, Expired> {
     let na = params.alpha_bins as usize;
     let cells = model.points.len() * na;
     let two_pi = std::f32::consts::TAU;
     let alpha_scale = na as f32 / two_pi;
-    refs.par_iter()
+    let votes: Vec<RefVote> = refs
+        .par_iter()
         .map_init(
             || Accumulator::new(cells),
             |acc, &r| {
+                // One clock read per reference: a vote of thousands of references stops within
+                // one reference's work of its deadline.
+                if deadline.expired() {
+                    return Vec::new();
+                }
                 let sr = &scene.points[r];
                 let nr = &scene.normals[r];
                 let frame = local_frame(sr, nr);
@@ -117,7 +125,9 @@ pub fn vote(
             },
         )
         .flatten()
-        .collect()
+        .collect();
+    deadline.check()?;
+    Ok(votes)
 }
 
 /// One reference point's (model point, alpha) vote counts. A reference touches a few thousand
@@ -217,7 +227,7 @@ mod tests {
         let index = KdIndex::new(&sp);
         let scene = VoteScene { points: &sp, normals: &sn, index: &index };
         let refs: Vec<usize> = (0..sp.len()).step_by(5).collect();
-        let votes = vote(&scene, &model, &refs, &VoteParams::default());
+        let votes = vote(&scene, &model, &refs, &VoteParams::default(), Deadline::NONE).unwrap();
         assert_eq!(votes.len(), refs.len());
         // Most reference points' peaks agree with the true pose within the alpha bin.
         let good = votes

@@ -8,10 +8,11 @@
 use nalgebra::Point3;
 
 use super::modes::find_modes;
-use super::{Center, Focuser};
+use super::{Center, FocusError, Focuser};
+use crate::deadline::Deadline;
 use crate::features::ppf_vote::{VoteModel, VoteParams, VoteScene, vote};
 use crate::model::PreparedModel;
-use crate::pipeline::scene::SceneData;
+use crate::scene::SceneData;
 
 /// Point-pair center voting.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,10 +57,15 @@ impl Focuser for PpfFocuser {
         "geometric"
     }
 
-    fn focus(&self, scene: &SceneData, model: &PreparedModel) -> Vec<Center> {
+    fn focus(
+        &self,
+        scene: &SceneData,
+        model: &PreparedModel,
+        deadline: Deadline,
+    ) -> Result<Vec<Center>, FocusError> {
         let s = &scene.coarse;
         if s.is_empty() {
-            return Vec::new();
+            return Ok(Vec::new());
         }
         let refs: Vec<usize> = (0..s.len()).step_by(self.ref_stride.max(1)).collect();
         let model_normals = model.ppf_points.normals.as_deref().unwrap_or_default();
@@ -73,16 +79,17 @@ impl Focuser for PpfFocuser {
             },
             &refs,
             &self.vote,
-        );
+            deadline,
+        )?;
         let centers: Vec<Point3<f32>> = votes.iter().map(|v| (v.pose * model.center).cast::<f32>()).collect();
         let weights: Vec<f64> = votes.iter().map(|v| v.votes as f64).collect();
         let modes = find_modes(&centers, &weights, self.bandwidth(model) as f32, 20);
         let top = modes.first().map_or(0.0, |m| m.weight);
-        modes
+        Ok(modes
             .into_iter()
             .filter(|m| m.count >= self.min_votes && m.weight >= self.min_relative_score * top)
             .take(self.max_centers)
             .map(|m| Center { position: m.position, score: m.weight })
-            .collect()
+            .collect())
     }
 }

@@ -7,7 +7,7 @@ use nalgebra::Point3;
 use super::Center;
 use crate::geometry::ball_query::ball_query;
 use crate::model::PreparedModel;
-use crate::pipeline::scene::SceneData;
+use crate::scene::SceneData;
 
 /// Crop settings.
 #[derive(Debug, Clone, Copy, PartialEq)]

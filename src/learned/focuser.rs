@@ -3,19 +3,18 @@
 //! pile up at the centers, which DBSCAN separates (the reference's inference, §1.4 of the
 //! digest). Mirrors `train/postprocess.py` exactly, which the parity test checks.
 
-use std::borrow::Cow;
 use std::sync::Arc;
 
 use nalgebra::Point3;
 
 use super::config::FocusNetConfig;
 use super::inputs::{NetInputs, build};
-use super::runtime::{FocusNetwork, LearnedError, ModelFeatures, SceneOutputs};
-use crate::focus::geometric::PpfFocuser;
-use crate::focus::{Center, Focuser};
+use super::runtime::{FocusNetwork, LearnedError, SceneOutputs};
+use crate::deadline::Deadline;
+use crate::focus::{Center, FocusError, Focuser};
 use crate::geometry::dbscan::dbscan;
 use crate::model::PreparedModel;
-use crate::pipeline::scene::SceneData;
+use crate::scene::SceneData;
 
 /// Scales metres to model diameters.
 pub fn to_diameters(points: &[Point3<f32>], diameter: f64) -> Vec<Point3<f32>> {
@@ -26,14 +25,6 @@ pub fn to_diameters(points: &[Point3<f32>], diameter: f64) -> Vec<Point3<f32>> {
 /// The model-branch inputs of a prepared model (its voxel-size surface samples).
 pub fn model_inputs(model: &PreparedModel, cfg: &FocusNetConfig) -> Option<NetInputs> {
     build(&to_diameters(&model.samples.points, model.diameter), cfg, false)
-}
-
-/// Computes and attaches the model-branch features, as the registry does once per upload.
-pub fn attach_model_features(model: &mut PreparedModel, net: &FocusNetwork) -> Result<(), LearnedError> {
-    let inputs = model_inputs(model, &net.config)
-        .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
-    model.learned = Some(net.model_features(&inputs)?);
-    Ok(())
 }
 
 /// Centers (diameters) and scores from the scene-branch outputs: nodes above the objectness
@@ -91,29 +82,21 @@ fn suppress_near(centers: Vec<(Point3<f32>, f32)>, min_dist: f32) -> Vec<(Point3
     kept
 }
 
-/// Learned focusing, falling back to point-pair focusing if inference fails (logged), so that
-/// a broken runtime degrades a request instead of failing it.
+/// Learned focusing: the network's centers, or an error the pipeline decides about (it falls
+/// back to point-pair focusing).
 pub struct LearnedFocuser {
     pub net: Arc<FocusNetwork>,
-    pub fallback: PpfFocuser,
 }
 
 impl LearnedFocuser {
     pub fn new(net: Arc<FocusNetwork>) -> Self {
-        Self { net, fallback: PpfFocuser::default() }
+        Self { net }
     }
 
     /// Centers in metres, or why the network could not produce them.
     pub fn try_focus(&self, scene: &SceneData, model: &PreparedModel) -> Result<Vec<Center>, LearnedError> {
         let cfg = &self.net.config;
-        let features: Cow<ModelFeatures> = match &model.learned {
-            Some(f) if f.network == self.net.id => Cow::Borrowed(f),
-            _ => {
-                let inputs = model_inputs(model, cfg)
-                    .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
-                Cow::Owned(self.net.model_features(&inputs)?)
-            }
-        };
+        let features = self.net.features_of(model)?;
         let Some(inputs) = build(&to_diameters(&scene.fine.points, model.diameter), cfg, true) else {
             return Ok(Vec::new());
         };
@@ -131,15 +114,16 @@ impl Focuser for LearnedFocuser {
         "learned"
     }
 
-    fn focus(&self, scene: &SceneData, model: &PreparedModel) -> Vec<Center> {
-        match self.try_focus(scene, model) {
-            Ok(c) => c,
-            Err(e) => {
-                tracing::error!(error = %e, "learned focusing failed; using point-pair focusing for this scene");
-                metrics::counter!("focusreg_learned_fallbacks_total").increment(1);
-                self.fallback.focus(scene, model)
-            }
-        }
+    fn focus(
+        &self,
+        scene: &SceneData,
+        model: &PreparedModel,
+        deadline: Deadline,
+    ) -> Result<Vec<Center>, FocusError> {
+        deadline.check()?;
+        let centers = self.try_focus(scene, model).map_err(|e| FocusError::Network(e.to_string()))?;
+        deadline.check()?;
+        Ok(centers)
     }
 }
 

@@ -8,12 +8,16 @@ use std::path::Path;
 use ort::session::{Session, SessionInputValue};
 use serde::{Deserialize, Serialize};
 
+use std::sync::Arc;
+
 use super::config::FocusNetConfig;
+use super::feature_cache::{CachedBranch, FeatureCache};
 use super::match_inputs::MatchSide;
 use super::match_post::{MatchOutputs, MatchPostParams};
 use super::runtime::{
     LearnedError, SessionPool, branch_values, ensure_same_network, extract, flat_points, load_graphs, view,
 };
+use crate::model::PreparedModel;
 
 /// `models/match/config.json`: the input pre-processing (the focusing network's settings
 /// format) and the post-processing.
@@ -57,13 +61,15 @@ impl MatchModelFeatures {
     }
 }
 
-/// The shipped matching network: both graphs and their settings.
+/// The shipped matching network: both graphs, their settings, and the model branch's output
+/// for every model it has seen.
 pub struct MatchNetwork {
     pub config: MatchNetConfig,
     /// Content hash of the weights, stored with the model features they produce.
     pub id: String,
     model_branch: SessionPool,
     proposal_branch: SessionPool,
+    features: FeatureCache<MatchModelFeatures>,
 }
 
 /// An output: shape and values.
@@ -91,7 +97,17 @@ impl MatchNetwork {
             sessions,
             threads,
         )?;
-        Ok(Self { config: g.config, id: g.id, model_branch: g.first, proposal_branch: g.second })
+        let features = FeatureCache::new(&g.id);
+        Ok(Self { config: g.config, id: g.id, model_branch: g.first, proposal_branch: g.second, features })
+    }
+
+    /// The model branch's features of `model`: cached, or computed now.
+    pub fn features_of(&self, model: &PreparedModel) -> Result<Arc<MatchModelFeatures>, LearnedError> {
+        self.features.get_or_compute(model, || {
+            let side = super::matcher::match_model_side(model, self)
+                .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
+            self.model_features(&side)
+        })
     }
 
     /// Runs the model branch on a model side (see [`MatchSide::build`]).
@@ -190,5 +206,21 @@ impl MatchNetwork {
             )));
         }
         Ok(o)
+    }
+}
+
+impl CachedBranch for MatchNetwork {
+    type Features = MatchModelFeatures;
+
+    fn id(&self) -> &str {
+        &self.id
+    }
+
+    fn cache(&self) -> &FeatureCache<MatchModelFeatures> {
+        &self.features
+    }
+
+    fn features_of(&self, model: &PreparedModel) -> Result<Arc<MatchModelFeatures>, LearnedError> {
+        MatchNetwork::features_of(self, model)
     }
 }

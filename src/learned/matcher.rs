@@ -2,7 +2,6 @@
 //! hypotheses then go through the same ICP refinement, verification and duplicate suppression
 //! as the geometric matcher's, so confidences mean the same whichever matched.
 
-use std::borrow::Cow;
 use std::sync::Arc;
 
 use nalgebra::{Point3, Translation3};
@@ -12,25 +11,18 @@ use super::match_inputs::{MatchSide, crop_frame};
 use super::match_post::{MatchOutputs, MatchResult, Side, postprocess};
 use super::match_runtime::{MatchModelFeatures, MatchNetwork};
 use super::runtime::LearnedError;
+use crate::deadline::Deadline;
 use crate::focus::proposal::Proposal;
 use crate::geometry::Pose;
 use crate::geometry::kdtree::KdIndex;
 use crate::matching::geometric::PpfMatcher;
-use crate::matching::{Hypothesis, Matcher};
+use crate::matching::{Hypothesis, MatchError, Matcher};
 use crate::model::PreparedModel;
-use crate::pipeline::scene::SceneData;
+use crate::scene::SceneData;
 
 /// The model side of the matching network for a prepared model (its surface samples).
 pub fn match_model_side(model: &PreparedModel, net: &MatchNetwork) -> Option<MatchSide> {
     MatchSide::build(&to_diameters(&model.samples.points, model.diameter), &net.config.inputs)
-}
-
-/// Computes and attaches the model branch, as the registry does once per upload.
-pub fn attach_match_features(model: &mut PreparedModel, net: &MatchNetwork) -> Result<(), LearnedError> {
-    let side = match_model_side(model, net)
-        .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
-    model.learned_match = Some(net.model_features(&side)?);
-    Ok(())
 }
 
 /// A pose of the network's frames (model diameters -> crop diameters around `center`) in
@@ -41,20 +33,13 @@ pub fn to_metres(pose: &Pose, center: &Point3<f64>, diameter: f64) -> Pose {
 }
 
 /// The network's outputs for one proposal, with the crop side they were computed on.
-fn run_network<'m>(
+fn run_network(
     net: &MatchNetwork,
     scene: &SceneData,
     proposal: &Proposal,
-    model: &'m PreparedModel,
-) -> Result<Option<(MatchSide, MatchOutputs, Cow<'m, MatchModelFeatures>)>, LearnedError> {
-    let features: Cow<MatchModelFeatures> = match &model.learned_match {
-        Some(f) if f.network == net.id => Cow::Borrowed(f),
-        _ => {
-            let side = match_model_side(model, net)
-                .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
-            Cow::Owned(net.model_features(&side)?)
-        }
-    };
+    model: &PreparedModel,
+) -> Result<Option<(MatchSide, MatchOutputs, Arc<MatchModelFeatures>)>, LearnedError> {
+    let features = net.features_of(model)?;
     let pts: Vec<Point3<f32>> = proposal.fine.iter().map(|&i| scene.fine.points[i]).collect();
     let crop = crop_frame(&pts, &proposal.center.position, model.diameter);
     let Some(side) = MatchSide::build(&crop, &net.config.inputs) else { return Ok(None) };
@@ -112,30 +97,27 @@ impl Matcher for MaskedPairMatcher {
         scene: &SceneData,
         proposal: &Proposal,
         model: &PreparedModel,
-    ) -> Vec<Hypothesis> {
-        match self.instance_points(scene, proposal, model) {
-            Ok(Some(keep)) if keep.len() >= self.min_points => {
+        deadline: Deadline,
+    ) -> Result<Vec<Hypothesis>, MatchError> {
+        deadline.check()?;
+        match self.instance_points(scene, proposal, model).map_err(|e| MatchError::Network(e.to_string()))? {
+            Some(keep) if keep.len() >= self.min_points => {
                 let masked = Proposal { coarse: keep, ..proposal.clone() };
-                self.pairs.match_proposal(scene, &masked, model)
+                self.pairs.match_proposal(scene, &masked, model, deadline)
             }
-            Ok(_) => self.pairs.match_proposal(scene, proposal, model),
-            Err(e) => {
-                tracing::warn!(error = %e, "instance mask failed; point-pair matching on the whole proposal");
-                self.pairs.match_proposal(scene, proposal, model)
-            }
+            _ => self.pairs.match_proposal(scene, proposal, model, deadline),
         }
     }
 }
 
-/// The matching network, falling back to point-pair matching when it cannot run.
+/// The matching network: its hypotheses, or an error the pipeline decides about.
 pub struct LearnedMatcher {
     pub net: Arc<MatchNetwork>,
-    pub fallback: PpfMatcher,
 }
 
 impl LearnedMatcher {
     pub fn new(net: Arc<MatchNetwork>) -> Self {
-        Self { net, fallback: PpfMatcher::default() }
+        Self { net }
     }
 
     /// The network's result for one proposal in its own frames, and the crop center.
@@ -192,14 +174,10 @@ impl Matcher for LearnedMatcher {
         scene: &SceneData,
         proposal: &Proposal,
         model: &PreparedModel,
-    ) -> Vec<Hypothesis> {
-        match self.try_match(scene, proposal, model) {
-            Ok(h) => h,
-            Err(e) => {
-                tracing::warn!(error = %e, "learned matching failed; point-pair matching instead");
-                self.fallback.match_proposal(scene, proposal, model)
-            }
-        }
+        deadline: Deadline,
+    ) -> Result<Vec<Hypothesis>, MatchError> {
+        deadline.check()?;
+        self.try_match(scene, proposal, model).map_err(|e| MatchError::Network(e.to_string()))
     }
 }
 

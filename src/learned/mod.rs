@@ -17,6 +17,7 @@
 
 pub mod config;
 pub mod dataset;
+pub mod feature_cache;
 pub mod focuser;
 pub mod inputs;
 pub mod match_inputs;
@@ -26,9 +27,11 @@ pub mod match_targets;
 pub mod matcher;
 pub mod npy;
 pub mod runtime;
+pub mod session_pool;
 pub mod targets;
 
 pub use config::FocusNetConfig;
+pub use feature_cache::ModelBranch;
 pub use focuser::LearnedFocuser;
 pub use match_runtime::{MatchModelFeatures, MatchNetwork};
 pub use matcher::LearnedMatcher;

@@ -2,19 +2,24 @@
 //! graph (one per worker, each with one intra-op thread: on a small CPU, parallelism comes from
 //! running several requests at once, not from splitting one).
 //!
-//! The library is loaded at run time (`ORT_DYLIB_PATH`, else `libonnxruntime.so` beside the
-//! binary or on the loader path); a missing or too old library is an error here, not a panic.
+//! The library is loaded at run time (see [`library_candidates`] for where it is looked for);
+//! a missing or too old library is an error here, not a panic.
 
 use std::path::{Path, PathBuf};
-use std::sync::{Condvar, Mutex, OnceLock};
+use std::sync::OnceLock;
 
 use ort::session::Session;
 use ort::session::SessionInputValue;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
 
+use std::sync::Arc;
+
 use super::config::FocusNetConfig;
+use super::feature_cache::{CachedBranch, FeatureCache};
 use super::inputs::NetInputs;
+use super::session_pool::Pool;
+use crate::model::PreparedModel;
 
 /// What can go wrong loading or running the network.
 #[derive(Debug, thiserror::Error)]
@@ -40,23 +45,75 @@ pub(crate) fn ensure_same_network(found: &str, expected: &str) -> Result<(), Lea
 
 static ENV: OnceLock<Result<ort::environment::Environment, String>> = OnceLock::new();
 
-/// Where the ONNX Runtime library is looked for.
-pub fn library_path() -> PathBuf {
-    match std::env::var("ORT_DYLIB_PATH") {
-        Ok(s) if !s.is_empty() => PathBuf::from(s),
-        _ => PathBuf::from(format!(
-            "{}onnxruntime{}",
-            std::env::consts::DLL_PREFIX,
-            std::env::consts::DLL_SUFFIX
-        )),
+/// The library's file name on this platform (`libonnxruntime.so` on Linux).
+fn library_name() -> String {
+    format!("{}onnxruntime{}", std::env::consts::DLL_PREFIX, std::env::consts::DLL_SUFFIX)
+}
+
+/// Where the ONNX Runtime library is looked for, in order: `ORT_DYLIB_PATH`; beside the
+/// executable (and in `lib/` there, the layout of an installed tree); `.ort/lib` of the
+/// checkout the executable was built in (where `scripts/setup.sh` puts it); and last the bare
+/// name, which the system loader resolves through its own path. The same command line then
+/// serves the same method however the binary was started, not only under `cargo run`.
+pub fn library_candidates() -> Vec<PathBuf> {
+    let name = library_name();
+    let mut out = Vec::new();
+    if let Ok(s) = std::env::var("ORT_DYLIB_PATH")
+        && !s.is_empty()
+    {
+        out.push(PathBuf::from(s));
     }
+    if let Some(dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_path_buf)) {
+        out.push(dir.join(&name));
+        out.push(dir.join("lib").join(&name));
+    }
+    out.push(Path::new(env!("CARGO_MANIFEST_DIR")).join(".ort/lib").join(&name));
+    out.push(PathBuf::from(name));
+    out
+}
+
+/// Where the shipped networks are looked for when no folder is given: `models/` of the
+/// working directory, else beside the executable (`models/`, and `../share/focusreg/models`
+/// of an installed tree), else `models/` of the checkout the executable was built in. The
+/// same rule as the library's, for the same reason.
+pub fn default_models_dir() -> PathBuf {
+    let mut candidates = vec![PathBuf::from("models")];
+    if let Some(dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_path_buf)) {
+        candidates.push(dir.join("models"));
+        candidates.push(dir.join("../share/focusreg/models"));
+    }
+    candidates.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("models"));
+    candidates
+        .iter()
+        .find(|d| d.join("focus/config.json").is_file())
+        .cloned()
+        .unwrap_or_else(|| candidates.swap_remove(0))
+}
+
+/// The library that will be loaded: the first candidate that exists, else the bare name (the
+/// loader's own search, which fails with a clear error when it finds nothing).
+pub fn library_path() -> PathBuf {
+    let candidates = library_candidates();
+    let last = candidates.last().cloned().expect("the bare name is always a candidate");
+    candidates.into_iter().find(|p| p.is_file()).unwrap_or(last)
+}
+
+/// The ONNX Runtime library in use (loading it if not yet done), or why it cannot be loaded.
+pub fn library_status() -> Result<PathBuf, String> {
+    environment().map(|_| library_path()).map_err(|e| e.to_string())
 }
 
 fn environment() -> Result<&'static ort::environment::Environment, LearnedError> {
     ENV.get_or_init(|| {
         let path = library_path();
         ort::init_from(&path)
-            .map_err(|e| format!("{e} (set ORT_DYLIB_PATH; scripts/setup.sh installs it into .ort/lib)"))?
+            .map_err(|e| {
+                let tried: Vec<String> = library_candidates().iter().map(|p| p.display().to_string()).collect();
+                format!(
+                    "{e} (looked in: {}; set ORT_DYLIB_PATH, or run scripts/setup.sh, which installs it into .ort/lib)",
+                    tried.join(", ")
+                )
+            })?
             .with_name("focusreg")
             .build()
             .map_err(|e| e.to_string())
@@ -65,49 +122,29 @@ fn environment() -> Result<&'static ort::environment::Environment, LearnedError>
     .map_err(|e| LearnedError::Library(e.clone()))
 }
 
-/// A fixed set of sessions of one graph; `run` borrows one, waiting if all are busy.
-pub(super) struct SessionPool {
-    free: Mutex<Vec<Session>>,
-    ready: Condvar,
-}
+/// The sessions of one graph.
+pub(super) type SessionPool = Pool<Session>;
 
-impl SessionPool {
-    pub(super) fn load(path: &Path, count: usize, threads: usize) -> Result<Self, LearnedError> {
-        let env = environment()?;
-        let weights = |reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
-        let bytes = std::fs::read(path).map_err(|e| weights(e.to_string()))?;
-        let mut sessions = Vec::with_capacity(count);
-        for _ in 0..count.max(1) {
-            let session = Session::builder(env)
-                .map_err(|e| weights(e.to_string()))?
-                .with_optimization_level(GraphOptimizationLevel::Level3)
-                .map_err(|e| weights(e.to_string()))?
-                .with_intra_threads(threads)
-                .map_err(|e| weights(e.to_string()))?
-                .with_intra_op_spinning(false)
-                .map_err(|e| weights(e.to_string()))?
-                .commit_from_memory(&bytes)
-                .map_err(|e| weights(e.to_string()))?;
-            sessions.push(session);
-        }
-        Ok(Self { free: Mutex::new(sessions), ready: Condvar::new() })
+/// `count` sessions of the graph at `path`, each with `threads` intra-op threads.
+pub(super) fn load_sessions(path: &Path, count: usize, threads: usize) -> Result<SessionPool, LearnedError> {
+    let env = environment()?;
+    let weights = |reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
+    let bytes = std::fs::read(path).map_err(|e| weights(e.to_string()))?;
+    let mut sessions = Vec::with_capacity(count);
+    for _ in 0..count.max(1) {
+        let session = Session::builder(env)
+            .map_err(|e| weights(e.to_string()))?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(|e| weights(e.to_string()))?
+            .with_intra_threads(threads)
+            .map_err(|e| weights(e.to_string()))?
+            .with_intra_op_spinning(false)
+            .map_err(|e| weights(e.to_string()))?
+            .commit_from_memory(&bytes)
+            .map_err(|e| weights(e.to_string()))?;
+        sessions.push(session);
     }
-
-    pub(super) fn with<R>(&self, f: impl FnOnce(&mut Session) -> R) -> R {
-        let mut session = {
-            let mut free = self.free.lock().unwrap_or_else(|p| p.into_inner());
-            loop {
-                if let Some(s) = free.pop() {
-                    break s;
-                }
-                free = self.ready.wait(free).unwrap_or_else(|p| p.into_inner());
-            }
-        };
-        let out = f(&mut session);
-        self.free.lock().unwrap_or_else(|p| p.into_inner()).push(session);
-        self.ready.notify_one();
-        out
-    }
+    Ok(Pool::new(sessions))
 }
 
 /// Per-layer model features `[layers, nodes, d_model]`: what the model branch computes once
@@ -127,13 +164,15 @@ pub struct SceneOutputs {
     pub offset: Vec<f32>,
 }
 
-/// The shipped focusing network: both graphs and their frozen pre-processing.
+/// The shipped focusing network: both graphs, their frozen pre-processing, and the model
+/// branch's output for every model it has seen.
 pub struct FocusNetwork {
     pub config: FocusNetConfig,
     /// Identifies the weights (content hash), stored with the model features they produce.
     pub id: String,
     model_branch: SessionPool,
     scene_branch: SessionPool,
+    features: FeatureCache<ModelFeatures>,
 }
 
 /// Names of the branch inputs, in graph order (see train/focusnet.py).
@@ -236,8 +275,8 @@ pub(super) fn load_graphs<C: serde::de::DeserializeOwned>(
     Ok(LoadedGraphs {
         config,
         id: format!("{name}-{:08x}", hash.finalize()),
-        first: SessionPool::load(&a, sessions, threads)?,
-        second: SessionPool::load(&b, sessions, threads)?,
+        first: load_sessions(&a, sessions, threads)?,
+        second: load_sessions(&b, sessions, threads)?,
     })
 }
 
@@ -253,7 +292,18 @@ impl FocusNetwork {
             sessions,
             threads,
         )?;
-        Ok(Self { config: g.config, id: g.id, model_branch: g.first, scene_branch: g.second })
+        let features = FeatureCache::new(&g.id);
+        Ok(Self { config: g.config, id: g.id, model_branch: g.first, scene_branch: g.second, features })
+    }
+
+    /// The model branch's features of `model`: cached, or computed now (its surface samples
+    /// at the model's voxel size, in diameters).
+    pub fn features_of(&self, model: &PreparedModel) -> Result<Arc<ModelFeatures>, LearnedError> {
+        self.features.get_or_compute(model, || {
+            let inputs = super::focuser::model_inputs(model, &self.config)
+                .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
+            self.model_features(&inputs)
+        })
     }
 
     /// Runs the model branch.
@@ -299,5 +349,21 @@ impl FocusNetwork {
             )));
         }
         Ok(SceneOutputs { objectness, offset })
+    }
+}
+
+impl CachedBranch for FocusNetwork {
+    type Features = ModelFeatures;
+
+    fn id(&self) -> &str {
+        &self.id
+    }
+
+    fn cache(&self) -> &FeatureCache<ModelFeatures> {
+        &self.features
+    }
+
+    fn features_of(&self, model: &PreparedModel) -> Result<Arc<ModelFeatures>, LearnedError> {
+        FocusNetwork::features_of(self, model)
     }
 }

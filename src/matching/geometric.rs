@@ -1,13 +1,14 @@
 //! Learning-free matching inside a proposal: point-pair pose voting restricted to the crop,
 //! then clustering of the per-reference poses (Drost's pose clustering), best clusters first.
 
-use super::{Hypothesis, Matcher};
+use super::{Hypothesis, MatchError, Matcher};
+use crate::deadline::Deadline;
 use crate::features::ppf_vote::{RefVote, VoteModel, VoteParams, VoteScene, vote};
 use crate::focus::proposal::Proposal;
 use crate::geometry::Pose;
 use crate::geometry::transform::{rotation_error_deg, translation_error};
 use crate::model::PreparedModel;
-use crate::pipeline::scene::SceneData;
+use crate::scene::SceneData;
 
 /// Point-pair matching of one proposal.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -60,7 +61,8 @@ impl Matcher for PpfMatcher {
         scene: &SceneData,
         proposal: &Proposal,
         model: &PreparedModel,
-    ) -> Vec<Hypothesis> {
+        deadline: Deadline,
+    ) -> Result<Vec<Hypothesis>, MatchError> {
         let crop = scene.coarse.subset(&proposal.coarse);
         // Reference points near the center are on the instance more often than those at the
         // rim of the crop, which mostly belong to neighbours.
@@ -80,16 +82,17 @@ impl Matcher for PpfMatcher {
             },
             &refs,
             &VoteParams { peaks_per_ref: self.peaks_per_ref, ..VoteParams::default() },
-        );
+            deadline,
+        )?;
         let gate = self.center_gate(model);
         let votes: Vec<RefVote> = votes
             .into_iter()
             .filter(|v| (v.pose * model.center - proposal.center.position).norm() < gate)
             .collect();
-        cluster_poses(votes, self.cluster_rotation_deg, self.cluster_translation * model.diameter)
+        Ok(cluster_poses(votes, self.cluster_rotation_deg, self.cluster_translation * model.diameter)
             .into_iter()
             .take(self.max_hypotheses)
-            .collect()
+            .collect())
     }
 }
 

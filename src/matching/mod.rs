@@ -6,10 +6,11 @@
 
 pub mod geometric;
 
+use crate::deadline::{Deadline, Expired};
 use crate::focus::proposal::Proposal;
 use crate::geometry::Pose;
 use crate::model::PreparedModel;
-use crate::pipeline::scene::SceneData;
+use crate::scene::SceneData;
 
 /// A candidate pose (model -> scene) with the matcher's own score (higher is better).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,14 +19,26 @@ pub struct Hypothesis {
     pub score: f64,
 }
 
+/// Why a matcher produced no hypotheses.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MatchError {
+    #[error(transparent)]
+    Expired(#[from] Expired),
+    /// A learned matcher's network could not run; what to do then is the pipeline's policy.
+    #[error("matching network: {0}")]
+    Network(String),
+}
+
 /// A matching stage.
 pub trait Matcher: Send + Sync {
     fn name(&self) -> &'static str;
-    /// Hypotheses for the instance in `proposal`, best first.
+    /// Hypotheses for the instance in `proposal`, best first; gives up once `deadline` has
+    /// passed.
     fn match_proposal(
         &self,
         scene: &SceneData,
         proposal: &Proposal,
         model: &PreparedModel,
-    ) -> Vec<Hypothesis>;
+        deadline: Deadline,
+    ) -> Result<Vec<Hypothesis>, MatchError>;
 }

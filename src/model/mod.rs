@@ -14,7 +14,7 @@ use crate::geometry::voxel::voxel_downsample;
 
 /// Bumped whenever the content or meaning of [`PreparedModel`] changes, so that a model stored
 /// by an older build is recomputed instead of misread.
-pub const FEATURE_VERSION: u32 = 3;
+pub const FEATURE_VERSION: u32 = 4;
 
 /// How a model is prepared; the defaults follow the model's own size.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -62,6 +62,14 @@ fn check_size(size: &ModelSize, params: &PrepareParams) -> Result<f64, ModelErro
     Ok(voxel)
 }
 
+/// FNV-1a (64 bit) over the encoded parameters and samples: stable across builds and
+/// platforms, unlike the standard library's hashers.
+fn fingerprint(params: &PrepareParams, voxel: f64, samples: &PointCloud) -> u64 {
+    let bytes = postcard::to_stdvec(&(FEATURE_VERSION, params, voxel, samples))
+        .expect("in-memory serialisation of plain data cannot fail");
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
 /// The precomputed features of one CAD model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PreparedModel {
@@ -83,13 +91,9 @@ pub struct PreparedModel {
     /// Samples at the PPF step (the points of the pair table).
     pub ppf_points: PointCloud,
     pub ppf: PpfTable,
-    /// The learned focusing network's model-branch output, when a network was loaded at
-    /// preparation time (tagged with that network; recomputed if another one serves later).
-    #[serde(default)]
-    pub learned: Option<crate::learned::ModelFeatures>,
-    /// The same for the learned matching network's model branch.
-    #[serde(default)]
-    pub learned_match: Option<crate::learned::MatchModelFeatures>,
+    /// Identifies this preparation (a hash of its parameters and samples): the key under
+    /// which the learned layer keeps each network's features of the model.
+    pub fingerprint: u64,
 }
 
 impl PreparedModel {
@@ -164,6 +168,7 @@ impl PreparedModel {
         let quant = PpfQuantisation::new(step as f32, params.ppf_angle_bins, size.diameter as f32);
         let normals = ppf_points.normals.as_ref().expect("sampled clouds carry normals");
         let ppf = PpfTable::build(&ppf_points.points, normals, quant, params.ppf_bucket_cap);
+        let fingerprint = fingerprint(params, voxel, &samples);
         Self {
             feature_version: FEATURE_VERSION,
             params: *params,
@@ -178,8 +183,7 @@ impl PreparedModel {
             samples,
             ppf_points,
             ppf,
-            learned: None,
-            learned_match: None,
+            fingerprint,
         }
     }
 

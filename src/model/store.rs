@@ -21,7 +21,7 @@ const HEADER: usize = 36;
 
 /// Why stored bytes are not a usable model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum StoreError {
+pub enum ModelFileError {
     #[error("not a focusreg model file (bad magic)")]
     BadMagic,
     #[error("model container version {found} is not supported (this build reads {supported})")]
@@ -54,39 +54,39 @@ pub fn encode(model: &PreparedModel) -> Vec<u8> {
 }
 
 /// Parses and verifies a stored model.
-pub fn decode(bytes: &[u8]) -> Result<PreparedModel, StoreError> {
+pub fn decode(bytes: &[u8]) -> Result<PreparedModel, ModelFileError> {
     if bytes.len() < HEADER {
         if bytes.len() < 16 || &bytes[..16] != MAGIC {
-            return Err(StoreError::BadMagic);
+            return Err(ModelFileError::BadMagic);
         }
-        return Err(StoreError::Truncated { expected: HEADER as u64, got: bytes.len() as u64 });
+        return Err(ModelFileError::Truncated { expected: HEADER as u64, got: bytes.len() as u64 });
     }
     if &bytes[..16] != MAGIC {
-        return Err(StoreError::BadMagic);
+        return Err(ModelFileError::BadMagic);
     }
     let u32_at = |o: usize| u32::from_le_bytes(bytes[o..o + 4].try_into().expect("4 bytes"));
     let container = u32_at(16);
     if container != CONTAINER_VERSION {
-        return Err(StoreError::ContainerVersion { found: container, supported: CONTAINER_VERSION });
+        return Err(ModelFileError::ContainerVersion { found: container, supported: CONTAINER_VERSION });
     }
     let features = u32_at(20);
     if features != FEATURE_VERSION {
-        return Err(StoreError::FeatureVersion { found: features, expected: FEATURE_VERSION });
+        return Err(ModelFileError::FeatureVersion { found: features, expected: FEATURE_VERSION });
     }
     let len = u64::from_le_bytes(bytes[24..32].try_into().expect("8 bytes"));
     let got = (bytes.len() - HEADER) as u64;
     if got != len {
-        return Err(StoreError::Truncated { expected: len, got });
+        return Err(ModelFileError::Truncated { expected: len, got });
     }
     let payload = &bytes[HEADER..];
     let (stored, computed) = (u32_at(32), crc32fast::hash(payload));
     if stored != computed {
-        return Err(StoreError::Checksum { stored, computed });
+        return Err(ModelFileError::Checksum { stored, computed });
     }
     let model: PreparedModel =
-        postcard::from_bytes(payload).map_err(|e| StoreError::Decode(e.to_string()))?;
+        postcard::from_bytes(payload).map_err(|e| ModelFileError::Decode(e.to_string()))?;
     if model.feature_version != features {
-        return Err(StoreError::Decode("feature version in payload disagrees with the header".into()));
+        return Err(ModelFileError::Decode("feature version in payload disagrees with the header".into()));
     }
     Ok(model)
 }
@@ -123,17 +123,17 @@ mod tests {
     #[test]
     fn corruption_is_detected() {
         let bytes = encode(&tetra());
-        assert_eq!(decode(&bytes[..10]), Err(StoreError::BadMagic));
-        assert!(matches!(decode(&bytes[..bytes.len() - 1]), Err(StoreError::Truncated { .. })));
+        assert_eq!(decode(&bytes[..10]), Err(ModelFileError::BadMagic));
+        assert!(matches!(decode(&bytes[..bytes.len() - 1]), Err(ModelFileError::Truncated { .. })));
         let mut flipped = bytes.clone();
         let last = flipped.len() - 5;
         flipped[last] ^= 0x40;
-        assert!(matches!(decode(&flipped), Err(StoreError::Checksum { .. })));
+        assert!(matches!(decode(&flipped), Err(ModelFileError::Checksum { .. })));
         let mut old = bytes.clone();
         old[20..24].copy_from_slice(&0u32.to_le_bytes());
-        assert_eq!(decode(&old), Err(StoreError::FeatureVersion { found: 0, expected: FEATURE_VERSION }));
+        assert_eq!(decode(&old), Err(ModelFileError::FeatureVersion { found: 0, expected: FEATURE_VERSION }));
         let mut future = bytes;
         future[16..20].copy_from_slice(&9u32.to_le_bytes());
-        assert!(matches!(decode(&future), Err(StoreError::ContainerVersion { found: 9, .. })));
+        assert!(matches!(decode(&future), Err(ModelFileError::ContainerVersion { found: 9, .. })));
     }
 }

@@ -1,21 +1,29 @@
-//! Errors of the registration pipeline: what about a scene or model makes it unusable.
+//! Errors of the registration pipeline: the scene's, and a deadline passed between or inside
+//! the stages.
+
+use crate::deadline::Expired;
+use crate::scene::SceneError;
 
 /// Why a registration could not run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PipelineError {
-    #[error("the scene has no points")]
-    EmptyScene,
-    #[error("scene point {index} has a NaN or infinite coordinate")]
-    NonFinitePoint { index: usize },
-    #[error("no scene point lies in front of the camera (z > 0): scenes must be in the camera frame")]
-    NothingInFront,
-    #[error("the scene has only {got} points at the model's voxel size, at least {min} are needed")]
-    TooFewPoints { got: usize, min: usize },
-    /// The scene is far larger than any camera sees in metres, compared with the model: almost
-    /// always a file in millimetres.
-    #[error(
-        "the scene spans {extent:.1} m, {ratio:.0} times the model's diameter of {diameter:.3} m: \
-         units are metres; is the scene in millimetres (divide by 1000)?"
-    )]
-    ImplausibleScale { extent: f64, diameter: f64, ratio: f64 },
+    #[error(transparent)]
+    Scene(SceneError),
+    #[error("the request's deadline passed during registration")]
+    Expired,
+}
+
+impl From<SceneError> for PipelineError {
+    fn from(e: SceneError) -> Self {
+        match e {
+            SceneError::Expired(_) => PipelineError::Expired,
+            e => PipelineError::Scene(e),
+        }
+    }
+}
+
+impl From<Expired> for PipelineError {
+    fn from(_: Expired) -> Self {
+        PipelineError::Expired
+    }
 }

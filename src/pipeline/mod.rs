@@ -3,12 +3,14 @@
 //! de-duplicate the poses.
 //!
 //! Focusing and matching are trait objects, so the geometric and learned stages combine freely.
+//! The pipeline owns the policy when a learned stage cannot run (its network fails on some
+//! input): the point-pair stage takes over for that item, logged and counted, so a broken
+//! runtime degrades a request instead of failing it.
 
-pub mod background;
 pub mod error;
+pub mod method;
 pub mod output;
 pub mod overlay;
-pub mod scene;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -17,17 +19,19 @@ use nalgebra::Point3;
 use rayon::prelude::*;
 
 pub use self::error::PipelineError;
-use self::scene::{SceneData, prepare_scene};
+pub use self::method::{FocusMethod, Loaded, MatchMethod, Method, Resolved, Stages, resolve};
 use crate::cloud::PointCloud;
+use crate::deadline::Deadline;
 use crate::focus::proposal::{Proposal, ProposalParams, make_proposals};
-use crate::focus::{Center, Focuser};
+use crate::focus::{Center, FocusError, Focuser};
 use crate::geometry::Pose;
 use crate::geometry::icp::IcpTarget;
-use crate::matching::Matcher;
+use crate::matching::{Hypothesis, MatchError, Matcher};
 use crate::model::PreparedModel;
 use crate::pose::dedup::{Candidate, suppress_duplicates};
 use crate::pose::refine::refine;
 use crate::pose::verify::{Support, VerifyParams, confidence, verify};
+use crate::scene::{SceneData, prepare_scene};
 
 /// Request-level options.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,120 +49,8 @@ pub struct RegisterOptions {
     pub focus: FocusMethod,
     /// Which matching stage registers the model to each proposal.
     pub matching: MatchMethod,
-}
-
-/// What `auto` focusing means where the network is loaded: the stage with the best measured
-/// dev-set MF that is not slower than the geometric pipeline (BENCHMARKS.md sections 10, 11).
-/// Today the cascade: learned focusing alone misses instances (MF 91.6) and point-pair voting
-/// alone over-proposes (MF 92.8, slower); the network first and voting on what it left reaches
-/// 94.2.
-pub const AUTO_FOCUS: FocusMethod = FocusMethod::Cascade;
-
-/// A request's choice of stages: the `method` of both APIs and the CLI.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Method {
-    Geometric,
-    /// Learned focusing, point-pair matching.
-    LearnedFocusing,
-    /// Point-pair focusing, learned matching.
-    LearnedMatching,
-    /// The full learned 3DFMNet.
-    LearnedFull,
-    /// Point-pair focusing, point-pair matching on the instance-masked proposal.
-    Masked,
-    /// Learned focusing, point-pair matching on the instance-masked proposal.
-    LearnedMasked,
-    /// Learned focusing in the first round, point-pair focusing on what it left; point-pair
-    /// matching.
-    Cascade,
-}
-
-impl Method {
-    pub const ALL: [Method; 7] = [
-        Method::Geometric,
-        Method::LearnedFocusing,
-        Method::LearnedMatching,
-        Method::LearnedFull,
-        Method::Masked,
-        Method::LearnedMasked,
-        Method::Cascade,
-    ];
-
-    /// The name HTTP's `?method=` and the CLI's `--method` use.
-    pub fn name(self) -> &'static str {
-        match self {
-            Method::Geometric => "geometric",
-            Method::LearnedFocusing => "learned",
-            Method::LearnedMatching => "learned-matching",
-            Method::LearnedFull => "learned-full",
-            Method::Masked => "masked",
-            Method::LearnedMasked => "learned-masked",
-            Method::Cascade => "cascade",
-        }
-    }
-
-    pub fn from_name(name: &str) -> Option<Method> {
-        Method::ALL.into_iter().find(|m| m.name() == name)
-    }
-
-    pub fn stages(self) -> (FocusMethod, MatchMethod) {
-        match self {
-            Method::Geometric => (FocusMethod::Geometric, MatchMethod::Geometric),
-            Method::LearnedFocusing => (FocusMethod::Learned, MatchMethod::Geometric),
-            Method::LearnedMatching => (FocusMethod::Geometric, MatchMethod::Learned),
-            Method::LearnedFull => (FocusMethod::Learned, MatchMethod::Learned),
-            Method::Masked => (FocusMethod::Geometric, MatchMethod::MaskedPairs),
-            Method::LearnedMasked => (FocusMethod::Learned, MatchMethod::MaskedPairs),
-            Method::Cascade => (FocusMethod::Cascade, MatchMethod::Geometric),
-        }
-    }
-}
-
-/// What `auto` matching means where the network is loaded (BENCHMARKS.md section 9): today
-/// point-pair voting. The learned matcher's dev MF is 32.8 against 92.8; the instance-masked
-/// hybrid's is 93.2 but it takes ~40% longer per scene.
-pub const AUTO_MATCH: MatchMethod = MatchMethod::Geometric;
-
-/// The matching stage of a request.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum MatchMethod {
-    /// Point-pair voting inside the proposal.
-    #[default]
-    Geometric,
-    /// The 3DFMNet dual-masking matching network (falls back to point pairs if it cannot run).
-    Learned,
-    /// Point-pair matching on the proposal points the network's instance mask keeps.
-    MaskedPairs,
-}
-
-/// The focusing stage of a request.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum FocusMethod {
-    /// Point-pair center voting: needs no network, works on any model at once.
-    #[default]
-    Geometric,
-    /// The 3DFMNet focusing network (falls back to point-pair voting if it cannot run).
-    Learned,
-    /// The network in the first round, point-pair voting in the later ones. The network's
-    /// centers are few and nearly all right, so the first round is cheap and precise; voting
-    /// on the points it left finds the instances it missed.
-    Cascade,
-}
-
-impl FocusMethod {
-    /// The stage that runs in `round` (0-based).
-    pub fn in_round(self, round: usize) -> FocusMethod {
-        match self {
-            FocusMethod::Cascade if round == 0 => FocusMethod::Learned,
-            FocusMethod::Cascade => FocusMethod::Geometric,
-            m => m,
-        }
-    }
-
-    /// Whether some round runs the focusing network.
-    pub fn uses_network(self) -> bool {
-        matches!(self, FocusMethod::Learned | FocusMethod::Cascade)
-    }
+    /// Work still running when this passes is abandoned (between stages and inside them).
+    pub deadline: Deadline,
 }
 
 impl Default for RegisterOptions {
@@ -171,6 +63,7 @@ impl Default for RegisterOptions {
             rounds: 2,
             focus: FocusMethod::Geometric,
             matching: MatchMethod::Geometric,
+            deadline: Deadline::NONE,
         }
     }
 }
@@ -232,6 +125,7 @@ pub struct FocusJob {
     pub exclude_radius: f64,
     pub proposals: ProposalParams,
     pub method: FocusMethod,
+    pub deadline: Deadline,
 }
 
 /// What focusing produced: the centers and the proposal cropped around each.
@@ -257,6 +151,7 @@ pub struct MatchJob {
     pub proposal: Proposal,
     pub min_confidence: f64,
     pub method: MatchMethod,
+    pub deadline: Deadline,
 }
 
 /// Runs work items; the orchestration in [`register_staged`] does not care where.
@@ -317,17 +212,22 @@ impl Pipeline {
         }
     }
 
-    /// The matcher a method runs on.
-    pub fn matcher_for(&self, method: MatchMethod) -> &dyn Matcher {
-        match (method, &self.learned_matcher) {
-            (MatchMethod::Learned, Some(m)) => m.as_ref(),
-            (MatchMethod::MaskedPairs, _) => self.masked_matcher.as_deref().unwrap_or(self.matcher.as_ref()),
-            _ => self.matcher.as_ref(),
+    /// The networks this pipeline has.
+    pub fn loaded(&self) -> Loaded {
+        Loaded { focus: self.learned_focuser.is_some(), matching: self.learned_matcher.is_some() }
+    }
+
+    /// The matcher a method runs on (point pairs when its network is not loaded).
+    fn matcher_for(&self, method: MatchMethod) -> &dyn Matcher {
+        match method {
+            MatchMethod::Geometric => self.matcher.as_ref(),
+            MatchMethod::Learned => self.learned_matcher.as_deref().unwrap_or(self.matcher.as_ref()),
+            MatchMethod::MaskedPairs => self.masked_matcher.as_deref().unwrap_or(self.matcher.as_ref()),
         }
     }
 
-    /// The focuser a method runs on.
-    pub fn focuser_for(&self, method: FocusMethod) -> &dyn Focuser {
+    /// The focuser a method runs on (point pairs when its network is not loaded).
+    fn focuser_for(&self, method: FocusMethod) -> &dyn Focuser {
         match (method.in_round(0), &self.learned_focuser) {
             (FocusMethod::Learned, Some(f)) => f.as_ref(),
             _ => self.focuser.as_ref(),
@@ -339,30 +239,44 @@ impl Pipeline {
     pub fn register(
         &self,
         scan: &PointCloud,
-        model: &PreparedModel,
+        model: &Arc<PreparedModel>,
         opts: &RegisterOptions,
     ) -> Result<Registration, PipelineError> {
         let t0 = Instant::now();
-        let scene = Arc::new(prepare_scene(scan, model, opts.remove_planes)?);
+        let scene = Arc::new(prepare_scene(scan, model, opts.remove_planes, opts.deadline)?);
         let preprocess = ms_since(t0);
-        let model = Arc::new(model.clone());
-        let mut r = futures::executor::block_on(register_staged(&LocalRunner(self), scene, model, opts))?;
+        let mut r =
+            futures::executor::block_on(register_staged(&LocalRunner(self), scene, Arc::clone(model), opts))?;
         r.timing.preprocess += preprocess;
         r.timing.total += preprocess;
         Ok(r)
     }
 
+    /// The centers of a focusing job; a learned focuser that cannot run gives way to point-pair
+    /// focusing for this job (the policy of the module comment).
+    fn centers(&self, job: &FocusJob) -> Result<Vec<Center>, PipelineError> {
+        let focuser = self.focuser_for(job.method);
+        match focuser.focus(&job.scene, &job.model, job.deadline) {
+            Ok(c) => Ok(c),
+            Err(FocusError::Expired(_)) => Err(PipelineError::Expired),
+            Err(FocusError::Network(e)) => {
+                tracing::error!(focuser = focuser.name(), error = %e, "learned focusing failed; point-pair focusing for this scene");
+                metrics::counter!("focusreg_learned_fallbacks_total", "stage" => "focus").increment(1);
+                self.focuser.focus(&job.scene, &job.model, job.deadline).map_err(|_| PipelineError::Expired)
+            }
+        }
+    }
+
     /// The focusing work of one job: centers, minus those of parts already found, and a
     /// proposal around each.
-    pub fn focus_job(&self, job: &FocusJob) -> FocusOutput {
+    pub fn focus_job(&self, job: &FocusJob) -> Result<FocusOutput, PipelineError> {
         let centers: Vec<Center> = self
-            .focuser_for(job.method)
-            .focus(&job.scene, &job.model)
+            .centers(job)?
             .into_iter()
             .filter(|c| job.exclude.iter().all(|e| (e - c.position).norm() >= job.exclude_radius))
             .collect();
         let proposals = make_proposals(&job.scene, &job.model, &centers, &job.proposals);
-        FocusOutput { centers, proposals }
+        Ok(FocusOutput { centers, proposals })
     }
 
     /// The scene without the points explained by the instances found so far.
@@ -375,10 +289,26 @@ impl Pipeline {
         job.full.without(&crate::geometry::KdIndex::new(&pts), 2.0 * job.model.voxel as f32)
     }
 
+    /// The hypotheses of a matching job, with the same fallback policy as [`Self::centers`].
+    fn hypotheses(&self, job: &MatchJob) -> Result<Vec<Hypothesis>, PipelineError> {
+        let matcher = self.matcher_for(job.method);
+        match matcher.match_proposal(&job.scene, &job.proposal, &job.model, job.deadline) {
+            Ok(h) => Ok(h),
+            Err(MatchError::Expired(_)) => Err(PipelineError::Expired),
+            Err(MatchError::Network(e)) => {
+                tracing::warn!(matcher = matcher.name(), error = %e, "learned matching failed; point-pair matching for this proposal");
+                metrics::counter!("focusreg_learned_fallbacks_total", "stage" => "match").increment(1);
+                self.matcher
+                    .match_proposal(&job.scene, &job.proposal, &job.model, job.deadline)
+                    .map_err(|_| PipelineError::Expired)
+            }
+        }
+    }
+
     /// The matching work of one proposal: hypotheses from the matcher, each refined by ICP and
     /// verified against the scan; the best one (one proposal holds one instance) if it reaches
     /// the minimum confidence.
-    pub fn match_job(&self, job: &MatchJob) -> MatchOutcome {
+    pub fn match_job(&self, job: &MatchJob) -> Result<MatchOutcome, PipelineError> {
         let t = Instant::now();
         let (scene, model) = (&*job.scene, &*job.model);
         let voxel = model.voxel as f32;
@@ -387,28 +317,30 @@ impl Pipeline {
         let target =
             IcpTarget { points: &scene.fine.points, normals: &scene.fine.normals, index: &scene.fine.index };
         let vparams = VerifyParams::for_voxel(voxel);
-        let hyps = self.matcher_for(job.method).match_proposal(scene, &job.proposal, model);
+        let hyps = self.hypotheses(job)?;
         let match_ms = ms_since(t);
         let t = Instant::now();
-        let found = hyps
-            .iter()
-            .map(|h| {
-                let refined = refine(samples, normals, &target, h.pose, voxel);
-                let (support, cells) = verify(samples, normals, &refined.pose, &scene.range, &vparams);
-                let conf = confidence(&support, &vparams);
-                let center = refined.pose * model.center;
-                let inst = Instance {
-                    pose: refined.pose,
-                    confidence: conf,
-                    center,
-                    inlier_ratio: support.consistency(),
-                    support,
-                };
-                Candidate { center, confidence: conf, cells, payload: inst }
-            })
-            .max_by(|a, b| a.confidence.total_cmp(&b.confidence))
-            .filter(|c| c.confidence >= job.min_confidence);
-        MatchOutcome { found, match_ms, refine_ms: ms_since(t) }
+        let mut best: Option<Candidate<Instance>> = None;
+        for h in &hyps {
+            job.deadline.check()?;
+            let refined = refine(samples, normals, &target, h.pose, voxel);
+            let (support, cells) = verify(samples, normals, &refined.pose, &scene.range, &vparams);
+            let conf = confidence(&support, &vparams);
+            let center = refined.pose * model.center;
+            let inst = Instance {
+                pose: refined.pose,
+                confidence: conf,
+                center,
+                inlier_ratio: support.consistency(),
+                support,
+            };
+            // Ties go to the later hypothesis, as `Iterator::max_by` decides them.
+            if best.as_ref().is_none_or(|b| conf >= b.confidence) {
+                best = Some(Candidate { center, confidence: conf, cells, payload: inst });
+            }
+        }
+        let found = best.filter(|c| c.confidence >= job.min_confidence);
+        Ok(MatchOutcome { found, match_ms, refine_ms: ms_since(t) })
     }
 }
 
@@ -419,7 +351,7 @@ impl StageRunner for LocalRunner<'_> {
     type Error = PipelineError;
 
     async fn focus(&self, job: FocusJob) -> Result<FocusOutput, PipelineError> {
-        Ok(self.0.focus_job(&job))
+        self.0.focus_job(&job)
     }
 
     async fn reduce(&self, job: ReduceJob) -> Result<Arc<SceneData>, PipelineError> {
@@ -427,7 +359,7 @@ impl StageRunner for LocalRunner<'_> {
     }
 
     async fn match_proposals(&self, jobs: Vec<MatchJob>) -> Result<Vec<MatchOutcome>, PipelineError> {
-        Ok(jobs.par_iter().map(|j| self.0.match_job(j)).collect())
+        jobs.par_iter().map(|j| self.0.match_job(j)).collect()
     }
 }
 
@@ -457,6 +389,7 @@ pub async fn register_staged<R: StageRunner>(
                 exclude_radius: dup_distance,
                 proposals: opts.proposals,
                 method: opts.focus.in_round(round),
+                deadline: opts.deadline,
             })
             .await?;
         all_centers.extend(centers);
@@ -480,6 +413,7 @@ pub async fn register_staged<R: StageRunner>(
                 proposal,
                 min_confidence: opts.min_confidence,
                 method: opts.matching,
+                deadline: opts.deadline,
             })
             .collect();
         let outcomes = runner.match_proposals(jobs).await?;
@@ -527,16 +461,6 @@ fn ms_since(t: Instant) -> f64 {
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_cascade_runs_the_network_first_and_voting_after() {
-        let rounds: Vec<FocusMethod> = (0..3).map(|r| FocusMethod::Cascade.in_round(r)).collect();
-        assert_eq!(rounds, [FocusMethod::Learned, FocusMethod::Geometric, FocusMethod::Geometric]);
-        for m in [FocusMethod::Learned, FocusMethod::Geometric] {
-            assert!((0..3).all(|r| m.in_round(r) == m), "{m:?} changes between rounds");
-        }
-        assert!(FocusMethod::Cascade.uses_network() && !FocusMethod::Geometric.uses_network());
-    }
-
     /// A focusing network that sees nothing (an unusual part, say).
     struct Blind;
 
@@ -544,15 +468,15 @@ mod tests {
         fn name(&self) -> &'static str {
             "blind"
         }
-        fn focus(&self, _: &SceneData, _: &PreparedModel) -> Vec<Center> {
-            Vec::new()
+        fn focus(&self, _: &SceneData, _: &PreparedModel, _: Deadline) -> Result<Vec<Center>, FocusError> {
+            Ok(Vec::new())
         }
     }
 
     #[test]
     fn the_cascade_still_votes_when_the_network_finds_nothing() {
         let mesh = crate::synth::shapes::builtin("nut").unwrap();
-        let model = PreparedModel::prepare(&mesh, &crate::model::PrepareParams::default()).unwrap();
+        let model = Arc::new(PreparedModel::prepare(&mesh, &crate::model::PrepareParams::default()).unwrap());
         let scan = PointCloud::new(crate::synth::scene::quick_scene(&mesh, 4, 3).scan.points);
         let pipeline = Pipeline { learned_focuser: Some(Box::new(Blind)), ..Pipeline::geometric() };
         let found = |focus| {

@@ -1,10 +1,86 @@
-//! The JSON result of a registration, shared by the CLI, the bench predictions and the HTTP
-//! API: `{"instances": [{"pose", "confidence", "center", "inlier_ratio"}], "timing_ms": {...}}`.
+//! The JSON result of a registration, shared by the CLI, the bench predictions, the HTTP API
+//! and the evaluator (which reads it, with evaluate.py's rules):
+//!
+//! ```text
+//! {"instances": [{"pose": [16 floats, row-major 4x4, model -> scene],
+//!                 "confidence": float,
+//!                 "center": [x, y, z], "inlier_ratio": float, ...}, ...],
+//!  "timing_ms": {"total": float, ...}}
+//! ```
 
 use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value as JsonValue};
 
 use super::{Registration, Timing};
-use crate::eval::{Prediction, PredictionFile};
+use crate::dataset::{DatasetError, read_json, write_json};
+use crate::geometry::transform::{Pose, PoseError, pose_from_row_major, pose_to_row_major};
+
+/// One predicted instance.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Prediction {
+    /// Model to scene, row-major 4x4.
+    pub pose: [f64; 16],
+    /// Higher is more certain; the evaluator matches predictions in decreasing order.
+    #[serde(default)]
+    pub confidence: f64,
+    /// Centre of the instance in the scene (metres), e.g. the focus point it was found from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center: Option<[f64; 3]>,
+    /// Fraction of the model's correspondences that are inliers of the pose.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inlier_ratio: Option<f64>,
+    #[serde(flatten)]
+    pub extra: Map<String, JsonValue>,
+}
+
+impl Prediction {
+    pub fn new(pose: &Pose, confidence: f64) -> Self {
+        Self {
+            pose: pose_to_row_major(pose),
+            confidence,
+            center: None,
+            inlier_ratio: None,
+            extra: Map::new(),
+        }
+    }
+
+    /// The pose as a rigid transform (fails when the 16 numbers are not one).
+    pub fn rigid_pose(&self) -> Result<Pose, PoseError> {
+        pose_from_row_major(&self.pose)
+    }
+}
+
+/// All predictions for one scene.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct PredictionFile {
+    pub instances: Vec<Prediction>,
+    /// Wall time per stage in milliseconds (`"total"`, ...), for reports.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub timing_ms: BTreeMap<String, f64>,
+    #[serde(flatten)]
+    pub extra: Map<String, JsonValue>,
+}
+
+impl PredictionFile {
+    /// Reads a file strictly (serde); the evaluator has its own reader with evaluate.py's
+    /// rules (`crate::eval::read_for_scoring`).
+    pub fn read(path: &Path) -> Result<Self, DatasetError> {
+        read_json(path)
+    }
+
+    /// Writes the file (a non-finite number is written as `null`, which the evaluator rejects).
+    pub fn write(&self, path: &Path) -> Result<(), DatasetError> {
+        write_json(path, self)
+    }
+
+    /// The file name of a scene's predictions inside a prediction folder.
+    pub fn path_for(pred_dir: &Path, scene: &str) -> std::path::PathBuf {
+        pred_dir.join(format!("{scene}.json"))
+    }
+}
 
 impl Timing {
     /// Stage name -> milliseconds, as written in `timing_ms`.

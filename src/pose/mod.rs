@@ -2,6 +2,5 @@
 //! duplicate suppression.
 
 pub mod dedup;
-pub mod range_image;
 pub mod refine;
 pub mod verify;

@@ -10,9 +10,9 @@
 use nalgebra::{Point3, Vector3};
 use rustc_hash::FxHashMap;
 
-use super::range_image::RangeImage;
 use crate::geometry::Pose;
 use crate::geometry::transform::{rotate_vectors, transform_points};
+use crate::scene::range_image::RangeImage;
 
 /// Counts of a verified pose.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -8,8 +8,8 @@ use std::time::Duration;
 use clap::Args;
 
 use super::auth::ApiKeys;
+use super::executor::ExecutorConfig;
 use super::registry::RegistryLimits;
-use super::scheduler::SchedulerConfig;
 use super::tls::TlsFiles;
 
 /// `focusreg serve` settings.
@@ -35,25 +35,23 @@ pub struct ServeConfig {
     /// Worker threads running the pipeline stages (default: the number of cores).
     #[arg(long, env = "FOCUSREG_WORKERS")]
     pub workers: Option<usize>,
-    /// Folder of the shipped networks (`focus/` inside it). Without them the server runs the
-    /// geometric pipeline only.
-    #[arg(long, env = "FOCUSREG_MODELS_DIR", default_value = "models")]
-    pub models_dir: std::path::PathBuf,
+    /// Folder of the shipped networks (`focus/` inside it); default: `models/` here, beside
+    /// the executable, or in the checkout it was built in. Without them `auto` runs the
+    /// geometric pipeline (GET /v1/info says which).
+    #[arg(long, env = "FOCUSREG_MODELS_DIR")]
+    pub models_dir: Option<std::path::PathBuf>,
     /// Requests in flight at once; beyond it requests are refused with 429 / RESOURCE_EXHAUSTED.
     #[arg(long, env = "FOCUSREG_MAX_CONCURRENT_REQUESTS", default_value_t = 32)]
     pub max_concurrent_requests: usize,
     /// Items waiting per queue beyond which new work is refused (overload).
     #[arg(long, env = "FOCUSREG_MAX_QUEUE_LEN", default_value_t = 1024)]
     pub max_queue_len: usize,
-    /// Most work items per batch (1 disables batching).
-    #[arg(long, env = "FOCUSREG_MAX_BATCH_SIZE", default_value_t = 8)]
-    pub max_batch_size: usize,
-    /// Most points per batch, summed over its items.
-    #[arg(long, env = "FOCUSREG_MAX_BATCH_POINTS", default_value_t = 1_000_000)]
-    pub max_batch_points: usize,
-    /// How long a batcher waits for more items once it has one (0 = take what is queued).
-    #[arg(long, env = "FOCUSREG_MAX_BATCH_WAIT_MS", default_value_t = 0)]
-    pub max_batch_wait_ms: u64,
+    /// Open connections per listener; further clients wait in the kernel's backlog.
+    #[arg(long, env = "FOCUSREG_MAX_CONNECTIONS", default_value_t = 256)]
+    pub max_connections: usize,
+    /// Seconds a client may take to send a request's headers, and again its body (HTTP).
+    #[arg(long, env = "FOCUSREG_READ_TIMEOUT_S", default_value_t = 30)]
+    pub read_timeout_s: u64,
     /// Deadline of a request that sets none (gRPC `grpc-timeout`, HTTP `x-request-timeout-ms`).
     #[arg(long, env = "FOCUSREG_DEFAULT_TIMEOUT_MS", default_value_t = 30_000)]
     pub default_timeout_ms: u64,
@@ -107,15 +105,17 @@ impl ServeConfig {
         self.workers.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()))
     }
 
-    pub fn scheduler(&self) -> SchedulerConfig {
-        SchedulerConfig {
-            workers: self.workers(),
-            max_batch_size: self.max_batch_size.max(1),
-            max_batch_points: self.max_batch_points,
-            max_batch_wait: Duration::from_millis(self.max_batch_wait_ms),
-            max_queue_len: self.max_queue_len,
-            max_scene_points: self.max_scene_points,
-        }
+    pub fn executor(&self) -> ExecutorConfig {
+        ExecutorConfig { workers: self.workers(), max_queue_len: self.max_queue_len }
+    }
+
+    /// The folder of the shipped networks.
+    pub fn models_dir(&self) -> PathBuf {
+        self.models_dir.clone().unwrap_or_else(crate::learned::runtime::default_models_dir)
+    }
+
+    pub fn read_timeout(&self) -> Duration {
+        Duration::from_secs(self.read_timeout_s.max(1))
     }
 
     pub fn registry_limits(&self) -> RegistryLimits {

@@ -1,26 +1,33 @@
 //! The one internal API both protocols call: admission control, deadlines, the model registry
-//! and the staged registration through the scheduler's queues. The gRPC and HTTP modules only
-//! translate requests and responses.
+//! and the staged registration on the executor. The gRPC and HTTP adapters only translate
+//! requests and responses (see [`super::convert`]).
+//!
+//! Everything a client sends goes through admission (a bounded number of requests in flight,
+//! beyond it 429 / RESOURCE_EXHAUSTED at once) and carries a deadline: registrations, scene
+//! decoding for the viewer and model uploads alike, so no anonymous or hostile body can take
+//! CPU that admitted requests need, and no work outlives the answer it was for.
 
 use std::sync::Arc;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use tokio::sync::{Semaphore, oneshot, watch};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot, watch};
 
 use super::error::ServiceError;
+use super::executor::{Done, Executor, Lane, Reply};
+use super::info::ServerInfo;
 use super::metrics;
 use super::registry::{ModelView, Registry};
-use super::scene_input::SceneInput;
-use super::scheduler::{Done, SceneOut, SceneWork, Scheduler};
-use crate::cloud::Format;
+use super::scene_input::{DecodedScene, SceneInput};
+use crate::cloud::{Format, NonFinite, PointCloud};
+use crate::deadline::Deadline;
 use crate::model::PreparedModel;
-use crate::pipeline::scene::SceneData;
 use crate::pipeline::{
-    FocusJob, FocusMethod, FocusOutput, MatchJob, MatchMethod, MatchOutcome, Method, ReduceJob,
-    RegisterOptions, Registration, StageRunner, register_staged,
+    FocusJob, FocusOutput, MatchJob, MatchOutcome, Method, Pipeline, ReduceJob, RegisterOptions,
+    Registration, Resolved, StageRunner, register_staged, resolve,
 };
+use crate::scene::{SceneData, prepare_scene};
 
 /// What the health endpoints report.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -39,8 +46,12 @@ pub struct RegisterCall {
     pub scene: SceneInput,
     pub max_instances: Option<usize>,
     pub min_confidence: Option<f64>,
-    /// Stages; `None` is `auto`: the best measured combination this server has.
-    pub method: Option<Method>,
+    /// A product method ([`Method::PRODUCT`]); `auto` is the best measured one this server has.
+    pub method: Method,
+    /// Points with a NaN / infinite coordinate: dropped (and counted) or refused.
+    pub non_finite: NonFinite,
+    /// Also return the decoded scene (the viewer draws it).
+    pub include_scene: bool,
     /// Absolute deadline; `None` uses the configured default.
     pub deadline: Option<Instant>,
 }
@@ -49,62 +60,62 @@ pub struct RegisterCall {
 #[derive(Debug, Clone)]
 pub struct RegisterReply {
     pub registration: Registration,
+    /// The method that ran (what `auto` resolved to).
+    pub method: Method,
     pub model_id: String,
     pub model_version: u64,
+    /// Scene points dropped for a NaN / infinite coordinate.
+    pub dropped_points: usize,
+    /// The decoded scene, when asked for.
+    pub scene: Option<Arc<PointCloud>>,
 }
 
 /// Request defaults and limits the dispatcher applies.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct DispatchConfig {
     pub max_concurrent_requests: usize,
     pub default_timeout: Duration,
+    /// Largest scene accepted, in points.
+    pub max_scene_points: usize,
     pub defaults: RegisterOptions,
-    /// Whether the learned focusing network is loaded.
-    pub learned: bool,
-    /// Whether the learned matching network is loaded.
-    pub learned_matching: bool,
+    /// What this server runs (version, networks, what `auto` resolves to).
+    pub info: ServerInfo,
 }
 
 pub struct Dispatcher {
     registry: Arc<Registry>,
-    scheduler: Arc<Scheduler>,
+    pipeline: Arc<Pipeline>,
+    executor: Arc<Executor>,
     admission: Arc<Semaphore>,
     inflight: AtomicUsize,
     config: DispatchConfig,
     health: watch::Sender<Health>,
 }
 
-impl Dispatcher {
-    /// The stages a request runs: a learned stage needs its network, `auto` takes the best
-    /// measured stages available.
-    fn stages(&self, requested: Option<Method>) -> Result<(FocusMethod, MatchMethod), ServiceError> {
-        let missing = |what: &str| {
-            ServiceError::Unavailable(format!(
-                "learned {what} is not loaded on this server (see its start-up log); use method geometric or auto"
-            ))
-        };
-        match requested.map(Method::stages) {
-            Some((f, _)) if f.uses_network() && !self.config.learned => Err(missing("focusing")),
-            Some((_, MatchMethod::Learned | MatchMethod::MaskedPairs)) if !self.config.learned_matching => {
-                Err(missing("matching"))
-            }
-            Some(stages) => Ok(stages),
-            None => Ok((
-                if self.config.learned { crate::pipeline::AUTO_FOCUS } else { FocusMethod::Geometric },
-                if self.config.learned_matching {
-                    crate::pipeline::AUTO_MATCH
-                } else {
-                    MatchMethod::Geometric
-                },
-            )),
-        }
-    }
+/// A request holding an admission permit: counted in flight until dropped.
+struct Admitted<'a> {
+    _permit: OwnedSemaphorePermit,
+    inflight: &'a AtomicUsize,
+}
 
-    pub fn new(registry: Arc<Registry>, scheduler: Arc<Scheduler>, config: DispatchConfig) -> Self {
+impl Drop for Admitted<'_> {
+    fn drop(&mut self) {
+        metrics::inflight(self.inflight.fetch_sub(1, Ordering::AcqRel) - 1);
+    }
+}
+
+impl Dispatcher {
+    pub fn new(
+        registry: Arc<Registry>,
+        pipeline: Arc<Pipeline>,
+        executor: Arc<Executor>,
+        config: DispatchConfig,
+    ) -> Self {
         let (health, _) = watch::channel(Health::Starting);
         Self {
             registry,
-            scheduler,
+            pipeline,
+            executor,
             admission: Arc::new(Semaphore::new(config.max_concurrent_requests.max(1))),
             inflight: AtomicUsize::new(0),
             config,
@@ -128,9 +139,14 @@ impl Dispatcher {
         &self.registry
     }
 
+    /// What this server runs.
+    pub fn info(&self) -> &ServerInfo {
+        &self.config.info
+    }
+
     /// The largest scene accepted, in points.
     pub fn max_scene_points(&self) -> usize {
-        self.scheduler.config().max_scene_points
+        self.config.max_scene_points
     }
 
     /// Requests currently being served.
@@ -138,61 +154,290 @@ impl Dispatcher {
         self.inflight.load(Ordering::Relaxed)
     }
 
-    /// Registers a scene against a served model.
-    #[tracing::instrument(name = "register", skip_all, fields(model = %call.model_id, scene_bytes = call.scene.len_bytes()))]
-    pub async fn register(&self, call: RegisterCall) -> Result<RegisterReply, ServiceError> {
+    /// The deadline of a request: its own, or the configured default from now.
+    pub fn deadline(&self, requested: Option<Instant>) -> Deadline {
+        Deadline::at(requested.unwrap_or_else(|| Instant::now() + self.config.default_timeout))
+    }
+
+    /// What a request for `requested` runs here. Only the product's methods are served;
+    /// the research configurations are `focusreg bench`'s.
+    pub fn resolve(&self, requested: Method) -> Result<Resolved, ServiceError> {
+        if !requested.is_product() {
+            return Err(ServiceError::InvalidArgument(format!(
+                "method {requested} is a research configuration (focusreg bench --method {requested}); the service runs {}",
+                crate::pipeline::method::names(&Method::PRODUCT)
+            )));
+        }
+        resolve(requested, self.config.info.loaded()).map_err(|e| ServiceError::Unavailable(e.to_string()))
+    }
+
+    /// Admission: a permit while serving, refused at once when full (a queue of waiting
+    /// clients helps nobody on a robot cell) or not serving.
+    fn admit(&self) -> Result<Admitted<'_>, ServiceError> {
         match self.health() {
             Health::Serving => {}
             Health::Starting => return Err(ServiceError::Unavailable("starting up".into())),
             Health::Draining => return Err(ServiceError::Unavailable("shutting down".into())),
         }
-        // Fail fast when full: a queue of waiting clients helps nobody on a robot cell.
-        let _permit =
+        let permit =
             Arc::clone(&self.admission).try_acquire_owned().map_err(|_| ServiceError::Overloaded {
                 reason: format!("{} requests in flight", self.config.max_concurrent_requests),
                 retry_after: Duration::from_secs(1),
             })?;
-        let _inflight = InflightGuard::new(&self.inflight);
-        let deadline = call.deadline.unwrap_or_else(|| Instant::now() + self.config.default_timeout);
+        metrics::inflight(self.inflight.fetch_add(1, Ordering::AcqRel) + 1);
+        Ok(Admitted { _permit: permit, inflight: &self.inflight })
+    }
+
+    /// Registers a scene against a served model.
+    #[tracing::instrument(name = "register", skip_all, fields(model = %call.model_id, scene_bytes = call.scene.len_bytes()))]
+    pub async fn register(&self, call: RegisterCall) -> Result<RegisterReply, ServiceError> {
+        let _admitted = self.admit()?;
+        let deadline = self.deadline(call.deadline);
+        let runner = QueuedRunner::new(self, deadline);
         if super::faults::panic_requested(&call.model_id) {
-            QueuedRunner::new(&self.scheduler, deadline).scene(SceneWork::InjectedPanic, 1).await?;
+            runner
+                .run(Lane::Scene, || -> Result<(), ServiceError> {
+                    panic!("injected worker fault (FOCUSREG_TEST_FAULTS)")
+                })
+                .await?;
+        }
+        if super::faults::ort_panic_requested(&call.model_id) {
+            crate::learned::session_pool::arm_injected_panic();
         }
         let served = self.registry.get_ready(&call.model_id)?;
+        let resolved = self.resolve(call.method)?;
+        let defaults = &self.config.defaults;
         let opts = RegisterOptions {
-            max_instances: call
-                .max_instances
-                .filter(|&n| n > 0)
-                .unwrap_or(self.config.defaults.max_instances),
-            min_confidence: call.min_confidence.unwrap_or(self.config.defaults.min_confidence),
-            ..self.config.defaults
+            max_instances: call.max_instances.filter(|&n| n > 0).unwrap_or(defaults.max_instances),
+            min_confidence: call.min_confidence.unwrap_or(defaults.min_confidence),
+            focus: resolved.stages.focus,
+            matching: resolved.stages.matching,
+            deadline,
+            ..*defaults
         };
-        let (focus, matching) = self.stages(call.method)?;
-        let opts = RegisterOptions { focus, matching, ..opts };
         if !(0.0..=1.0).contains(&opts.min_confidence) {
             return Err(ServiceError::InvalidArgument(format!(
                 "min_confidence must be in [0, 1], got {}",
                 opts.min_confidence
             )));
         }
-        let runner = QueuedRunner::new(&self.scheduler, deadline);
         let t0 = Instant::now();
-        let scene = runner
-            .scene(
-                SceneWork::Prepare {
-                    input: call.scene.clone(),
-                    model: Arc::clone(&served.model),
-                    remove_planes: opts.remove_planes,
-                },
-                call.scene.approx_points(),
-            )
+        let (max_points, non_finite, remove_planes) =
+            (self.config.max_scene_points, call.non_finite, opts.remove_planes);
+        let (input, model, include_scene) = (call.scene, Arc::clone(&served.model), call.include_scene);
+        let (scene, dropped_points, cloud) = runner
+            .run(Lane::Scene, move || {
+                let decoded = input.decode(max_points, non_finite)?;
+                let scene = prepare_scene(&decoded.cloud, &model, remove_planes, deadline)
+                    .map_err(crate::pipeline::PipelineError::from)?;
+                Ok((Arc::new(scene), decoded.dropped_points, include_scene.then(|| Arc::new(decoded.cloud))))
+            })
             .await?;
-        let SceneOut::Prepared(scene) = scene else { unreachable!("prepare yields a scene") };
         let prepare_ms = t0.elapsed().as_secs_f64() * 1e3;
         let mut registration = register_staged(&runner, scene, Arc::clone(&served.model), &opts).await?;
-        // Stage times are wall times; the waits for a worker go to `queue` instead.
-        let w = runner.waits();
+        runner.account(&mut registration, prepare_ms);
+        metrics::instances_returned(registration.instances.len());
+        tracing::info!(
+            instances = registration.instances.len(),
+            method = %resolved.method,
+            total_ms = registration.timing.total,
+            queue_ms = registration.timing.queue,
+            "registered"
+        );
+        Ok(RegisterReply {
+            registration,
+            method: resolved.method,
+            model_id: call.model_id,
+            model_version: served.meta.version,
+            dropped_points,
+            scene: cloud,
+        })
+    }
+
+    /// Decodes a scene as a registration would (same limits, same non-finite policy), on the
+    /// executor and within a deadline: what the viewer draws.
+    pub async fn decode_scene(
+        &self,
+        input: SceneInput,
+        non_finite: NonFinite,
+        deadline: Option<Instant>,
+    ) -> Result<DecodedScene, ServiceError> {
+        let _admitted = self.admit()?;
+        let runner = QueuedRunner::new(self, self.deadline(deadline));
+        let max_points = self.config.max_scene_points;
+        runner.run(Lane::Scene, move || input.decode(max_points, non_finite)).await
+    }
+
+    /// Stores an upload as a new version and prepares its features in the background.
+    #[tracing::instrument(name = "upload", skip_all, fields(model = %id, bytes = bytes.len()))]
+    pub async fn upload_model(
+        &self,
+        id: String,
+        bytes: bytes::Bytes,
+        format: Option<Format>,
+        deadline: Option<Instant>,
+    ) -> Result<ModelView, ServiceError> {
+        let admitted = self.admit()?;
+        let deadline = self.deadline(deadline);
+        // Decoding and storing run as one blocking task that does not depend on the request:
+        // a request dropped while waiting (client gone, deadline) must not leave a stored
+        // version pending for ever, never prepared and refusing every later upload of the id.
+        // The preparation after it runs whatever happens to the request.
+        let registry = Arc::clone(&self.registry);
+        let (tx, rx) = oneshot::channel();
+        tokio::task::spawn_blocking(move || {
+            if deadline.expired() {
+                let _ = tx.send(Err(ServiceError::DeadlineExceeded("before the upload was decoded".into())));
+                return;
+            }
+            match registry.begin_upload(&id, &bytes, format) {
+                Ok((view, task)) => {
+                    publish_model_counts(&registry);
+                    let _ = tx.send(Ok(view));
+                    registry.complete(task);
+                    publish_model_counts(&registry);
+                }
+                Err(e) => {
+                    let _ = tx.send(Err(e));
+                }
+            }
+        });
+        let answer = tokio::time::timeout_at(deadline.instant().expect("a request deadline").into(), rx)
+            .await
+            .map_err(|_| ServiceError::DeadlineExceeded("while storing the upload".into()))?
+            .map_err(|_| ServiceError::Internal("the upload task ended without an answer".into()))?;
+        drop(admitted);
+        answer
+    }
+
+    pub fn list_models(&self) -> Vec<ModelView> {
+        self.registry.list()
+    }
+
+    pub fn get_model(&self, id: &str) -> Result<ModelView, ServiceError> {
+        self.registry.get(id)
+    }
+
+    /// The served model's surface samples (model frame, metres): what the viewer places at
+    /// each pose.
+    pub fn model_points(&self, id: &str) -> Result<Arc<PreparedModel>, ServiceError> {
+        self.registry.get_ready(id).map(|s| s.model)
+    }
+
+    #[tracing::instrument(name = "delete", skip_all, fields(model = %id))]
+    pub async fn delete_model(&self, id: String) -> Result<(), ServiceError> {
+        if self.health() == Health::Draining {
+            return Err(ServiceError::Unavailable("shutting down".into()));
+        }
+        let registry = Arc::clone(&self.registry);
+        tokio::task::spawn_blocking(move || {
+            let r = registry.delete(&id);
+            publish_model_counts(&registry);
+            r
+        })
+        .await
+        .map_err(|e| ServiceError::Internal(format!("delete task: {e}")))?
+    }
+
+    /// Runs one small registration of a built-in part through both lanes and every stage
+    /// `auto` runs (the focusing network included), so that the first real request does not
+    /// pay for cold caches and a broken build fails at start. Kept small (a one-part scene at
+    /// a coarse camera), so the server is ready within seconds.
+    pub async fn warm_up(&self) -> Result<(), ServiceError> {
+        let t0 = Instant::now();
+        let (model, points) = tokio::task::spawn_blocking(|| -> Result<_, ServiceError> {
+            let mesh = crate::synth::shapes::builtin("nut").expect("built-in part");
+            let model = PreparedModel::prepare(&mesh, &crate::model::PrepareParams::default())
+                .map_err(|e| ServiceError::Internal(format!("warm-up model: {e}")))?;
+            Ok((Arc::new(model), crate::synth::scene::warm_up_scene(&mesh)))
+        })
+        .await
+        .map_err(|e| ServiceError::Internal(format!("warm-up: {e}")))??;
+        let deadline = Deadline::after(Duration::from_secs(120));
+        let runner = QueuedRunner::new(self, deadline);
+        let resolved = resolve(Method::Auto, self.config.info.loaded()).expect("auto resolves");
+        let opts = RegisterOptions {
+            focus: resolved.stages.focus,
+            matching: resolved.stages.matching,
+            deadline,
+            ..self.config.defaults
+        };
+        let m = Arc::clone(&model);
+        let scene = runner
+            .run(Lane::Scene, move || {
+                let cloud = crate::cloud::PointCloud::new(points);
+                prepare_scene(&cloud, &m, true, deadline)
+                    .map(Arc::new)
+                    .map_err(|e| ServiceError::Internal(e.to_string()))
+            })
+            .await?;
+        let r = register_staged(&runner, scene, model, &opts).await?;
+        tracing::info!(
+            instances = r.instances.len(),
+            method = %resolved.method,
+            ms = t0.elapsed().as_secs_f64() * 1e3,
+            "warm-up registration done"
+        );
+        Ok(())
+    }
+}
+
+/// Updates the model-count gauges.
+pub fn publish_model_counts(registry: &Registry) {
+    for (state, n) in registry.counts() {
+        metrics::models(state.name(), n);
+    }
+}
+
+/// Time a request's work waited for a worker, per stage (ms). For the fanned-out matching
+/// stage it is the wait until the first of its jobs started: proposals waiting behind other
+/// proposals of the same request are that request's own work, not queueing.
+#[derive(Debug, Clone, Copy, Default)]
+struct QueueWaits {
+    preprocess: f64,
+    focus: f64,
+    matching: f64,
+}
+
+/// Runs the pipeline's work items on the executor, within one deadline, and records how long
+/// they waited.
+struct QueuedRunner<'a> {
+    dispatcher: &'a Dispatcher,
+    deadline: Deadline,
+    waits: Mutex<QueueWaits>,
+}
+
+impl QueuedRunner<'_> {
+    fn new(dispatcher: &Dispatcher, deadline: Deadline) -> QueuedRunner<'_> {
+        QueuedRunner { dispatcher, deadline, waits: Mutex::new(QueueWaits::default()) }
+    }
+
+    /// The answer of a queued job, or DEADLINE_EXCEEDED when the deadline comes first.
+    async fn wait<R>(&self, rx: Reply<R>) -> Result<Done<R>, ServiceError> {
+        let until = self.deadline.instant().expect("a request deadline");
+        tokio::time::timeout_at(until.into(), rx)
+            .await
+            .map_err(|_| ServiceError::DeadlineExceeded("while registering".into()))?
+            .map_err(|_| ServiceError::Unavailable("the worker pool stopped".into()))?
+    }
+
+    /// Runs `work` on a worker of `lane`; its queue wait counts as preprocessing.
+    async fn run<R: Send + 'static>(
+        &self,
+        lane: Lane,
+        work: impl FnOnce() -> Result<R, ServiceError> + Send + 'static,
+    ) -> Result<R, ServiceError> {
+        let done = self.wait(self.dispatcher.executor.submit(lane, self.deadline, work)?).await?;
+        self.waits.lock().expect("queue wait lock").preprocess += done.queue_wait.as_secs_f64() * 1e3;
+        Ok(done.value)
+    }
+
+    /// Stage times are wall times; the waits for a worker go to `queue` instead. Records the
+    /// stage metrics.
+    fn account(&self, registration: &mut Registration, prepare_ms: f64) {
+        let w = *self.waits.lock().expect("queue wait lock");
         let t = &mut registration.timing;
-        t.queue = w.total();
+        t.queue = w.preprocess + w.focus + w.matching;
         t.preprocess = (t.preprocess + prepare_ms - w.preprocess).max(0.0);
         t.focus = (t.focus - w.focus).max(0.0);
         // The matching stage's wall time was split between matching and refinement by their
@@ -213,174 +458,6 @@ impl Dispatcher {
         ] {
             metrics::stage(stage, ms);
         }
-        metrics::instances_returned(registration.instances.len());
-        tracing::info!(
-            instances = registration.instances.len(),
-            total_ms = t.total,
-            queue_ms = t.queue,
-            "registered"
-        );
-        Ok(RegisterReply { registration, model_id: call.model_id, model_version: served.meta.version })
-    }
-
-    /// Stores an upload as a new version and prepares its features in the background.
-    #[tracing::instrument(name = "upload", skip_all, fields(model = %id, bytes = bytes.len()))]
-    pub async fn upload_model(
-        &self,
-        id: String,
-        bytes: bytes::Bytes,
-        format: Option<Format>,
-    ) -> Result<ModelView, ServiceError> {
-        if self.health() == Health::Draining {
-            return Err(ServiceError::Unavailable("shutting down".into()));
-        }
-        // Storing and preparing run as one blocking task that does not depend on the request:
-        // a request dropped while waiting (client gone, deadline) must not leave a stored
-        // version pending for ever, never prepared and refusing every later upload of the id.
-        let registry = Arc::clone(&self.registry);
-        let (tx, rx) = oneshot::channel();
-        tokio::task::spawn_blocking(move || match registry.begin_upload(&id, &bytes, format) {
-            Ok((view, task)) => {
-                publish_model_counts(&registry);
-                let _ = tx.send(Ok(view));
-                registry.complete(task);
-                publish_model_counts(&registry);
-            }
-            Err(e) => {
-                let _ = tx.send(Err(e));
-            }
-        });
-        rx.await.map_err(|_| ServiceError::Internal("the upload task ended without an answer".into()))?
-    }
-
-    pub fn list_models(&self) -> Vec<ModelView> {
-        self.registry.list()
-    }
-
-    pub fn get_model(&self, id: &str) -> Result<ModelView, ServiceError> {
-        self.registry.get(id)
-    }
-
-    #[tracing::instrument(name = "delete", skip_all, fields(model = %id))]
-    pub async fn delete_model(&self, id: String) -> Result<(), ServiceError> {
-        let registry = Arc::clone(&self.registry);
-        tokio::task::spawn_blocking(move || {
-            let r = registry.delete(&id);
-            publish_model_counts(&registry);
-            r
-        })
-        .await
-        .map_err(|e| ServiceError::Internal(format!("delete task: {e}")))?
-    }
-
-    /// Runs one registration of a built-in part through every queue and worker, so that the
-    /// first real request does not pay for cold caches, and a broken build fails at start.
-    pub async fn warm_up(&self) -> Result<(), ServiceError> {
-        let (model, points) = tokio::task::spawn_blocking(|| {
-            let mesh = crate::synth::shapes::builtin("nut").expect("built-in part");
-            let scene = crate::synth::scene::quick_scene(&mesh, 4, 1);
-            let model = PreparedModel::prepare(&mesh, &crate::model::PrepareParams::default());
-            (model, scene.scan.points)
-        })
-        .await
-        .map_err(|e| ServiceError::Internal(format!("warm-up: {e}")))?;
-        let model = Arc::new(model.map_err(|e| ServiceError::Internal(format!("warm-up model: {e}")))?);
-        let runner = QueuedRunner::new(&self.scheduler, Instant::now() + Duration::from_secs(120));
-        // Within the configured scene limit however small it is: the warm-up must not stop a
-        // server whose clients send small scenes.
-        let step = points.len().div_ceil(self.scheduler.config().max_scene_points.max(1)).max(1);
-        let points: Vec<_> = points.into_iter().step_by(step).collect();
-        let input = SceneInput::XyzF32(super::scene_input::pack_xyz_f32(&points).into());
-        let n = input.approx_points();
-        let SceneOut::Prepared(scene) = runner
-            .scene(SceneWork::Prepare { input, model: Arc::clone(&model), remove_planes: true }, n)
-            .await?
-        else {
-            unreachable!("prepare yields a scene")
-        };
-        let r = register_staged(&runner, scene, model, &self.config.defaults).await?;
-        tracing::info!(instances = r.instances.len(), ms = r.timing.total, "warm-up registration done");
-        Ok(())
-    }
-}
-
-/// Updates the model-count gauges.
-pub fn publish_model_counts(registry: &Registry) {
-    for (state, n) in registry.counts() {
-        metrics::models(state, n);
-    }
-}
-
-struct InflightGuard<'a>(&'a AtomicUsize);
-
-impl<'a> InflightGuard<'a> {
-    fn new(c: &'a AtomicUsize) -> Self {
-        metrics::inflight(c.fetch_add(1, Ordering::AcqRel) + 1);
-        Self(c)
-    }
-}
-
-impl Drop for InflightGuard<'_> {
-    fn drop(&mut self) {
-        metrics::inflight(self.0.fetch_sub(1, Ordering::AcqRel) - 1);
-    }
-}
-
-/// Time a request's work waited for a worker, per stage (ms). For the fanned-out matching
-/// stage it is the wait until the first of its jobs started: proposals waiting behind other
-/// proposals of the same request are that request's own work, not queueing.
-#[derive(Debug, Clone, Copy, Default)]
-struct QueueWaits {
-    preprocess: f64,
-    focus: f64,
-    matching: f64,
-}
-
-impl QueueWaits {
-    fn total(&self) -> f64 {
-        self.preprocess + self.focus + self.matching
-    }
-}
-
-/// Runs the pipeline's work items through the scheduler's queues, within one deadline, and
-/// records how long they waited.
-struct QueuedRunner<'a> {
-    scheduler: &'a Scheduler,
-    deadline: Instant,
-    waits: Mutex<QueueWaits>,
-}
-
-impl QueuedRunner<'_> {
-    fn new(scheduler: &Scheduler, deadline: Instant) -> QueuedRunner<'_> {
-        QueuedRunner { scheduler, deadline, waits: Mutex::new(QueueWaits::default()) }
-    }
-
-    async fn wait<R>(
-        &self,
-        rx: oneshot::Receiver<Result<Done<R>, ServiceError>>,
-    ) -> Result<Done<R>, ServiceError> {
-        tokio::time::timeout_at(self.deadline.into(), rx)
-            .await
-            .map_err(|_| ServiceError::DeadlineExceeded("while registering".into()))?
-            .map_err(|_| ServiceError::Unavailable("the worker pool stopped".into()))?
-    }
-
-    async fn scene(&self, work: SceneWork, cost: usize) -> Result<SceneOut, ServiceError> {
-        let focus = matches!(work, SceneWork::Focus(_));
-        let rx = self.scheduler.submit_scene(work, cost, Some(self.deadline))?;
-        let done = self.wait(rx).await?;
-        let ms = done.queue_wait.as_secs_f64() * 1e3;
-        let mut w = self.waits.lock().expect("queue wait lock");
-        if focus {
-            w.focus += ms
-        } else {
-            w.preprocess += ms
-        }
-        Ok(done.value)
-    }
-
-    fn waits(&self) -> QueueWaits {
-        *self.waits.lock().expect("queue wait lock")
     }
 }
 
@@ -388,27 +465,33 @@ impl StageRunner for QueuedRunner<'_> {
     type Error = ServiceError;
 
     async fn focus(&self, job: FocusJob) -> Result<FocusOutput, ServiceError> {
-        let cost = job.scene.coarse.len();
-        match self.scene(SceneWork::Focus(job), cost).await? {
-            SceneOut::Focused(out) => Ok(out),
-            _ => unreachable!("focus yields centers"),
-        }
+        let pipeline = Arc::clone(&self.dispatcher.pipeline);
+        let done = self
+            .wait(
+                self.dispatcher
+                    .executor
+                    .submit(Lane::Scene, self.deadline, move || Ok(pipeline.focus_job(&job)?))?,
+            )
+            .await?;
+        self.waits.lock().expect("queue wait lock").focus += done.queue_wait.as_secs_f64() * 1e3;
+        Ok(done.value)
     }
 
     async fn reduce(&self, job: ReduceJob) -> Result<Arc<SceneData>, ServiceError> {
-        let cost = job.full.fine.len();
-        match self.scene(SceneWork::Reduce(job), cost).await? {
-            SceneOut::Reduced(s) => Ok(s),
-            _ => unreachable!("reduce yields a scene"),
-        }
+        self.run(Lane::Scene, move || Ok(Arc::new(Pipeline::reduce_job(&job)))).await
     }
 
     async fn match_proposals(&self, jobs: Vec<MatchJob>) -> Result<Vec<MatchOutcome>, ServiceError> {
-        // Fan out: every proposal is its own item, so they spread over the workers and batch
-        // with other requests' proposals.
+        // Fan out: every proposal is its own item, so they spread over the workers beside
+        // other requests' proposals.
         let receivers: Vec<_> = jobs
             .into_iter()
-            .map(|j| self.scheduler.submit_match(j, Some(self.deadline)))
+            .map(|j| {
+                let pipeline = Arc::clone(&self.dispatcher.pipeline);
+                self.dispatcher
+                    .executor
+                    .submit(Lane::Match, self.deadline, move || Ok(pipeline.match_job(&j)?))
+            })
             .collect::<Result<_, _>>()?;
         let mut out = Vec::with_capacity(receivers.len());
         let mut first_start = f64::INFINITY;
@@ -431,54 +514,84 @@ mod tests {
     use super::*;
     use crate::cloud::{StlEncoding, write};
     use crate::model::PrepareParams;
-    use crate::service::registry::RegistryLimits;
-    use crate::service::scheduler::SchedulerConfig;
+    use crate::service::executor::ExecutorConfig;
+    use crate::service::registry::{ModelStatus, RegistryLimits};
     use crate::service::store::FsStore;
 
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn an_upload_whose_request_is_dropped_is_still_prepared() {
-        let dir = tempfile::tempdir().unwrap();
+    fn dispatcher(dir: &std::path::Path) -> Dispatcher {
         let limits = RegistryLimits {
             max_models: 10,
             max_upload_bytes: 1 << 20,
             max_vertices: 100_000,
             max_faces: 100_000,
         };
-        let store = Arc::new(FsStore::open(dir.path()).unwrap());
+        let store = Arc::new(FsStore::open(dir).unwrap());
         let (registry, _) = Registry::open(store, limits, PrepareParams::default()).unwrap();
-        let scheduler = Arc::new(Scheduler::start(
-            Arc::new(crate::pipeline::Pipeline::geometric()),
-            SchedulerConfig {
-                workers: 1,
-                max_batch_size: 1,
-                max_batch_points: 1 << 20,
-                max_batch_wait: Duration::ZERO,
-                max_queue_len: 8,
-                max_scene_points: 1 << 20,
-            },
-        ));
+        let executor = Arc::new(Executor::start(ExecutorConfig { workers: 1, max_queue_len: 8 }));
         let config = DispatchConfig {
             max_concurrent_requests: 4,
             default_timeout: Duration::from_secs(30),
+            max_scene_points: 1 << 20,
             defaults: RegisterOptions::default(),
-            learned: false,
-            learned_matching: false,
+            info: ServerInfo::new(Vec::new(), "not loaded".into()),
         };
-        let dispatcher = Dispatcher::new(Arc::new(registry), scheduler, config);
+        let d = Dispatcher::new(Arc::new(registry), Arc::new(Pipeline::geometric()), executor, config);
+        d.set_health(Health::Serving);
+        d
+    }
+
+    fn nut_stl() -> Vec<u8> {
         let mut stl = Vec::new();
         write::stl(&mut stl, &crate::synth::shapes::builtin("nut").unwrap(), StlEncoding::Binary).unwrap();
+        stl
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_upload_whose_request_is_dropped_is_still_prepared() {
+        let dir = tempfile::tempdir().unwrap();
+        let dispatcher = dispatcher(dir.path());
         // Polled once (the work starts), then dropped: the client went away.
-        assert!(dispatcher.upload_model("nut".into(), stl.into(), None).now_or_never().is_none());
+        assert!(dispatcher.upload_model("nut".into(), nut_stl().into(), None, None).now_or_never().is_none());
         let t0 = Instant::now();
         loop {
             match dispatcher.get_model("nut").map(|v| v.status) {
-                Ok(s) if s == "ready" => break,
-                Ok(s) if s == "pending" => {}
+                Ok(ModelStatus::Ready) => break,
+                Ok(ModelStatus::Pending) => {}
                 Err(ServiceError::NotFound(_)) => {} // not stored yet
                 other => panic!("{other:?}"),
             }
             assert!(t0.elapsed() < Duration::from_secs(60), "the dropped upload stayed pending");
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn decoding_goes_through_admission_and_the_deadline() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dispatcher(dir.path());
+        let scene = SceneInput::File(bytes::Bytes::from_static(b"0 0 1\n0 1 1\n1 0 1\n"));
+        let ok = d.decode_scene(scene.clone(), NonFinite::Drop, None).await.unwrap();
+        assert_eq!(ok.cloud.len(), 3);
+        let past = Some(Instant::now() - Duration::from_millis(1));
+        assert!(matches!(
+            d.decode_scene(scene.clone(), NonFinite::Drop, past).await,
+            Err(ServiceError::DeadlineExceeded(_))
+        ));
+        assert!(matches!(
+            d.upload_model("nut".into(), nut_stl().into(), None, past).await,
+            Err(ServiceError::DeadlineExceeded(_))
+        ));
+        // Every admission permit taken: decoding and uploads are refused like registrations.
+        let held: Vec<_> = (0..4).map(|_| d.admit().unwrap()).collect();
+        assert!(matches!(
+            d.decode_scene(scene, NonFinite::Drop, None).await,
+            Err(ServiceError::Overloaded { .. })
+        ));
+        assert!(matches!(
+            d.upload_model("nut".into(), nut_stl().into(), None, None).await,
+            Err(ServiceError::Overloaded { .. })
+        ));
+        drop(held);
+        assert_eq!(d.inflight(), 0);
     }
 }

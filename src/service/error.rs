@@ -43,6 +43,15 @@ pub enum ServiceError {
     /// A known API key whose role may not do this.
     #[error("permission denied: {0}")]
     PermissionDenied(String),
+    /// The client did not send its request (headers or body) within the read timeout.
+    #[error("request not received in time: {0}")]
+    ReadTimeout(String),
+    /// No such route (HTTP) or method (gRPC).
+    #[error("no route {0}")]
+    UnknownRoute(String),
+    /// The route exists, the HTTP method does not.
+    #[error("method not allowed: {0}")]
+    MethodNotAllowed(String),
 }
 
 impl ServiceError {
@@ -62,6 +71,9 @@ impl ServiceError {
             ServiceError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
             ServiceError::Unauthenticated(_) => StatusCode::UNAUTHORIZED,
             ServiceError::PermissionDenied(_) => StatusCode::FORBIDDEN,
+            ServiceError::ReadTimeout(_) => StatusCode::REQUEST_TIMEOUT,
+            ServiceError::UnknownRoute(_) => StatusCode::NOT_FOUND,
+            ServiceError::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
         }
     }
 
@@ -80,6 +92,9 @@ impl ServiceError {
             ServiceError::Internal(_) => tonic::Code::Internal,
             ServiceError::Unauthenticated(_) => tonic::Code::Unauthenticated,
             ServiceError::PermissionDenied(_) => tonic::Code::PermissionDenied,
+            ServiceError::ReadTimeout(_) => tonic::Code::DeadlineExceeded,
+            ServiceError::UnknownRoute(_) => tonic::Code::Unimplemented,
+            ServiceError::MethodNotAllowed(_) => tonic::Code::Unimplemented,
         }
     }
 
@@ -106,9 +121,36 @@ impl ServiceError {
             ServiceError::Internal(_) => "internal",
             ServiceError::Unauthenticated(_) => "unauthenticated",
             ServiceError::PermissionDenied(_) => "permission_denied",
+            ServiceError::ReadTimeout(_) => "read_timeout",
+            ServiceError::UnknownRoute(_) => "unknown_route",
+            ServiceError::MethodNotAllowed(_) => "method_not_allowed",
         }
     }
+
+    /// Every kind, for the metrics that pre-register a series per kind and the docs.
+    pub const KINDS: [&'static str; 15] = [
+        "invalid_argument",
+        "not_found",
+        "already_exists",
+        "not_ready",
+        "too_large",
+        "overloaded",
+        "unavailable",
+        "deadline_exceeded",
+        "cancelled",
+        "internal",
+        "unauthenticated",
+        "permission_denied",
+        "read_timeout",
+        "unknown_route",
+        "method_not_allowed",
+    ];
 }
+
+/// The metadata key (gRPC) and header (HTTP) naming an error's kind, so that clients and the
+/// metrics layer tell apart failures that share a status code (too_large and overloaded are
+/// both RESOURCE_EXHAUSTED).
+pub const KIND_HEADER: &str = "focusreg-error-kind";
 
 impl From<ServiceError> for tonic::Status {
     fn from(e: ServiceError) -> Self {
@@ -118,6 +160,7 @@ impl From<ServiceError> for tonic::Status {
         {
             status.metadata_mut().insert("retry-after", v);
         }
+        status.metadata_mut().insert(KIND_HEADER, tonic::metadata::MetadataValue::from_static(e.kind()));
         status
     }
 }
@@ -136,8 +179,11 @@ impl From<CloudError> for ServiceError {
 
 impl From<PipelineError> for ServiceError {
     fn from(e: PipelineError) -> Self {
-        // Every pipeline error is a property of the scene the client sent.
-        ServiceError::InvalidArgument(e.to_string())
+        match e {
+            PipelineError::Expired => ServiceError::DeadlineExceeded("while registering".into()),
+            // Every other pipeline error is a property of the scene the client sent.
+            PipelineError::Scene(e) => ServiceError::InvalidArgument(e.to_string()),
+        }
     }
 }
 
@@ -172,11 +218,19 @@ mod tests {
             (ServiceError::Internal("bug".into()), 500, tonic::Code::Internal),
             (ServiceError::Unauthenticated("no key".into()), 401, tonic::Code::Unauthenticated),
             (ServiceError::PermissionDenied("client".into()), 403, tonic::Code::PermissionDenied),
+            (ServiceError::ReadTimeout("body".into()), 408, tonic::Code::DeadlineExceeded),
+            (ServiceError::UnknownRoute("GET /v2".into()), 404, tonic::Code::Unimplemented),
+            (ServiceError::MethodNotAllowed("PATCH /v1/models".into()), 405, tonic::Code::Unimplemented),
         ];
+        let mut kinds = Vec::new();
         for (e, http, grpc) in cases {
             assert_eq!(e.http_status().as_u16(), http, "{e:?}");
             assert_eq!(e.grpc_code(), grpc, "{e:?}");
+            assert_eq!(tonic::Status::from(e.clone()).metadata().get(KIND_HEADER).unwrap(), e.kind());
+            kinds.push(e.kind());
         }
+        // Every variant is in the table above and in KINDS, once.
+        assert_eq!(kinds, ServiceError::KINDS);
     }
 
     #[test]

@@ -5,6 +5,9 @@
 //!
 //! * a registration for a model id starting with [`PANIC_PREFIX`] runs a job on a worker that
 //!   panics (the request must get INTERNAL / 500, the worker must go on serving others);
+//! * a registration for a model id starting with [`ORT_PANIC_PREFIX`] makes the next ONNX
+//!   Runtime session call panic while it holds its session (the session must come back to its
+//!   pool: later requests, more than there are sessions, must all be served);
 //! * every model preparation first sleeps `FOCUSREG_TEST_PREPARE_DELAY_MS` milliseconds, so a
 //!   test can kill the process while features are being computed.
 
@@ -13,6 +16,8 @@ use std::time::Duration;
 
 /// Model ids that make a registration panic on its worker (test faults only).
 pub const PANIC_PREFIX: &str = "fault-panic-";
+/// Model ids that make the registration's first network call panic (test faults only).
+pub const ORT_PANIC_PREFIX: &str = "fault-ort-panic-";
 
 struct Faults {
     enabled: bool,
@@ -42,6 +47,11 @@ pub fn enabled() -> bool {
 /// Whether a registration for `model_id` must panic on its worker.
 pub fn panic_requested(model_id: &str) -> bool {
     enabled() && model_id.starts_with(PANIC_PREFIX)
+}
+
+/// Whether a registration for `model_id` must make its first network call panic.
+pub fn ort_panic_requested(model_id: &str) -> bool {
+    enabled() && model_id.starts_with(ORT_PANIC_PREFIX)
 }
 
 /// The injected delay before a model preparation.

@@ -1,8 +1,7 @@
-//! gRPC adapter: `focusreg.v1.RegistrationService` over the dispatcher, plus the conversions
-//! between protobuf messages and internal types. Health and reflection are wired in
-//! [`super::server`].
+//! gRPC adapter: `focusreg.v1.RegistrationService` over the dispatcher (conversions in
+//! [`super::convert`]), and [`CallBoundary`], the tower layer every call of it passes through:
+//! access, deadline and metrics. Health and reflection are wired in [`super::server`].
 
-use crate::pipeline::Method;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -11,14 +10,15 @@ use tokio_stream::StreamExt;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::auth::{ApiKeys, Role};
-use super::dispatcher::{Dispatcher, RegisterCall, RegisterReply};
-use super::error::ServiceError;
+use super::convert::{
+    format_by_name, model_info, options_from_proto, register_response, scene_from_proto, server_info,
+    streamed_scene,
+};
+use super::dispatcher::Dispatcher;
+use super::error::{KIND_HEADER, ServiceError};
 use super::metrics;
 use super::proto::registration_service_server::RegistrationService;
-use super::proto::{self, register_chunk, register_request, upload_model_chunk};
-use super::registry::ModelView;
-use super::scene_input::SceneInput;
-use crate::cloud::Format;
+use super::proto::{self, register_chunk, upload_model_chunk};
 
 /// The service implementation.
 pub struct GrpcApi {
@@ -28,6 +28,24 @@ pub struct GrpcApi {
     pub max_request_bytes: usize,
     /// Largest model streamed to `UploadModel`, in bytes.
     pub max_upload_bytes: usize,
+}
+
+/// The RPCs and the role each needs when API keys are configured.
+pub const RPCS: [(&str, Role); 7] = [
+    ("Register", Role::Client),
+    ("RegisterStream", Role::Client),
+    ("ListModels", Role::Client),
+    ("GetModel", Role::Client),
+    ("GetInfo", Role::Client),
+    ("DeleteModel", Role::Admin),
+    ("UploadModel", Role::Admin),
+];
+
+/// The RPC of a request path and the role it needs; unknown methods need the client role
+/// (tonic answers them UNIMPLEMENTED after the check).
+fn rpc_of(path: &str) -> (&'static str, Role) {
+    let method = path.rsplit('/').next().unwrap_or_default();
+    RPCS.into_iter().find(|(r, _)| *r == method).unwrap_or(("unknown", Role::Client))
 }
 
 /// Parses a `grpc-timeout` header value (`<digits><unit>`, unit one of H M S m u n).
@@ -48,6 +66,15 @@ pub fn parse_grpc_timeout(v: &str) -> Option<Duration> {
     })
 }
 
+/// How much earlier than the client's `grpc-timeout` the service gives up on a call: enough to
+/// come before tonic's own timer for the same header (started microseconds earlier, and
+/// rounded to the same millisecond tick), so that the service's answer is the one sent.
+pub const DEADLINE_MARGIN: Duration = Duration::from_millis(1);
+
+/// The absolute deadline of a call, in the request's extensions.
+#[derive(Debug, Clone, Copy)]
+struct CallDeadline(Instant);
+
 /// A call's deadline as [`CallBoundary`] set it when the call arrived; without one (the
 /// service used on its own), from the `grpc-timeout` header, counted from now.
 fn deadline_of<T>(req: &Request<T>) -> Option<Instant> {
@@ -61,50 +88,29 @@ fn deadline_of<T>(req: &Request<T>) -> Option<Instant> {
         .map(|d| Instant::now() + d)
 }
 
-/// How much earlier than the client's `grpc-timeout` the service gives up on a call: enough to
-/// come before tonic's own timer for the same header (started microseconds earlier, and
-/// rounded to the same millisecond tick), so that the service's answer is the one sent.
-pub const DEADLINE_MARGIN: Duration = Duration::from_millis(1);
-
-/// The absolute deadline of a call, in the request's extensions.
-#[derive(Debug, Clone, Copy)]
-struct CallDeadline(Instant);
-
-/// Wraps the RegistrationService server (between tonic's transport and the generated server)
-/// and answers, the service's way, two failures that tonic otherwise answers by itself, before
-/// or instead of the handlers, with other codes and without any metrics:
+/// Wraps the RegistrationService server (between tonic's transport and the generated server).
+/// Every call passes it, so it is where the things every call needs happen once:
 ///
-/// * an expiring `grpc-timeout`: tonic's transport runs its own timer for the header and
-///   answers CANCELLED ("Timeout expired"), dropping the call. Here the deadline is taken when
-///   the call arrives (before its message is read), [`DEADLINE_MARGIN`] ahead of tonic's, and
-///   passed to the handlers; a call still running then is answered DEADLINE_EXCEEDED (504 over
-///   HTTP), like a deadline the dispatcher detects, and counted.
+/// * access control, before the call's message is read: the `authorization` metadata
+///   (`Bearer <key>`) must carry a key of the role the RPC needs ([`RPCS`]);
+/// * the deadline: the client's `grpc-timeout` (taken when the call arrives, before its message
+///   is read, [`DEADLINE_MARGIN`] ahead of tonic's own timer for the header, which would answer
+///   CANCELLED), or the server's default: every call is bounded, however slowly its client
+///   sends; a call still running then is answered DEADLINE_EXCEEDED;
 /// * a unary message over `max_request_bytes`: tonic's decoder answers OUT_OF_RANGE; it is
-///   RESOURCE_EXHAUSTED (413 over HTTP) like every other size limit, and counted. (No
-///   [`ServiceError`] maps to OUT_OF_RANGE, so an answer with that code is tonic's.)
-///
-/// It is also where access control happens, before the call's message is read: the
-/// `authorization` metadata (`Bearer <key>`) must carry a key of the role the RPC needs
-/// (`UploadModel`, `DeleteModel`: admin; the others: client), else UNAUTHENTICATED or
-/// PERMISSION_DENIED.
+///   RESOURCE_EXHAUSTED (413 over HTTP) like every other size limit;
+/// * metrics of every answer, by RPC and outcome (the error kind from the answer's
+///   `focusreg-error-kind` metadata).
 #[derive(Debug, Clone)]
 pub struct CallBoundary<S> {
     inner: S,
     keys: Arc<ApiKeys>,
+    default_timeout: Duration,
 }
 
 impl<S> CallBoundary<S> {
-    pub fn new(inner: S, keys: Arc<ApiKeys>) -> Self {
-        Self { inner, keys }
-    }
-}
-
-/// The role an RPC needs.
-fn role_of_rpc(rpc: &str) -> Role {
-    match rpc {
-        "Register" | "RegisterStream" | "ListModels" | "GetModel" => Role::Client,
-        // Uploads, deletes and anything unknown.
-        _ => Role::Admin,
+    pub fn new(inner: S, keys: Arc<ApiKeys>, default_timeout: Duration) -> Self {
+        Self { inner, keys, default_timeout }
     }
 }
 
@@ -112,19 +118,32 @@ impl<S: tonic::server::NamedService> tonic::server::NamedService for CallBoundar
     const NAME: &'static str = S::NAME;
 }
 
-/// The RPC name of a request path, for metrics.
-fn rpc_name(path: &str) -> &'static str {
-    const RPCS: [&str; 6] =
-        ["Register", "RegisterStream", "ListModels", "GetModel", "DeleteModel", "UploadModel"];
-    let method = path.rsplit('/').next().unwrap_or_default();
-    RPCS.into_iter().find(|r| *r == method).unwrap_or("unknown")
-}
-
 type BoxResponse = std::pin::Pin<
     Box<
         dyn Future<Output = Result<axum::http::Response<tonic::body::Body>, std::convert::Infallible>> + Send,
     >,
 >;
+
+/// The outcome of an answer for metrics: `ok`, or the kind of the error it carries.
+fn outcome(resp: &axum::http::Response<tonic::body::Body>) -> &'static str {
+    let Some(status) = resp.headers().get("grpc-status") else { return "ok" };
+    if status == "0" {
+        return "ok";
+    }
+    if let Some(kind) = resp.headers().get(KIND_HEADER).and_then(|v| v.to_str().ok())
+        && let Some(k) = ServiceError::KINDS.iter().find(|k| **k == kind)
+    {
+        return k;
+    }
+    match status.to_str().unwrap_or_default() {
+        // tonic's own answers: an unknown method, an oversized message (rewritten below).
+        "12" => "unknown_route",
+        "8" | "11" => "too_large",
+        "1" => "cancelled",
+        "4" => "deadline_exceeded",
+        _ => "internal",
+    }
+}
 
 impl<S, B> tonic::codegen::Service<axum::http::Request<B>> for CallBoundary<S>
 where
@@ -145,133 +164,43 @@ where
 
     fn call(&mut self, mut req: axum::http::Request<B>) -> Self::Future {
         let t0 = Instant::now();
-        let rpc = rpc_name(req.uri().path());
+        let (rpc, needed) = rpc_of(req.uri().path());
+        let done = move |resp: axum::http::Response<tonic::body::Body>| {
+            let code = outcome(&resp);
+            if code != "ok" {
+                metrics::error(code);
+            }
+            metrics::request(rpc, code, t0.elapsed());
+            Ok(resp)
+        };
         let presented = req.headers().get(axum::http::header::AUTHORIZATION).map(|v| v.as_bytes());
-        if let Err(e) = self.keys.authorize(presented, role_of_rpc(rpc)) {
-            let status = observe::<()>(rpc, t0, Err(e)).expect_err("an error");
-            return Box::pin(async move { Ok(status.into_http()) });
+        if let Err(e) = self.keys.authorize(presented, needed) {
+            return Box::pin(async move { done(Status::from(e).into_http()) });
         }
-        let deadline = req
+        let timeout = req
             .headers()
             .get("grpc-timeout")
             .and_then(|v| v.to_str().ok())
             .and_then(parse_grpc_timeout)
-            .map(|d| t0 + d.saturating_sub(DEADLINE_MARGIN));
-        if let Some(d) = deadline {
-            req.extensions_mut().insert(CallDeadline(d));
-        }
+            .map_or(self.default_timeout, |d| d.saturating_sub(DEADLINE_MARGIN));
+        let deadline = t0 + timeout;
+        req.extensions_mut().insert(CallDeadline(deadline));
         let call = self.inner.call(req);
         Box::pin(async move {
-            let answer = match deadline {
-                None => call.await,
-                Some(d) => match tokio::time::timeout_at(d.into(), call).await {
-                    Ok(answer) => answer,
-                    Err(_) => {
-                        let e = ServiceError::DeadlineExceeded("before the call was answered".into());
-                        let status = observe::<()>(rpc, t0, Err(e)).expect_err("an error");
-                        return Ok(status.into_http());
-                    }
-                },
+            let mut resp = match tokio::time::timeout_at(deadline.into(), call).await {
+                Ok(answer) => answer?,
+                Err(_) => {
+                    let e = ServiceError::DeadlineExceeded("before the call was answered".into());
+                    return done(Status::from(e).into_http());
+                }
             };
-            let mut resp = answer?;
             if resp.headers().get("grpc-status").is_some_and(|v| v == "11") {
                 let code = tonic::Code::ResourceExhausted as i32;
                 resp.headers_mut().insert("grpc-status", code.into());
-                metrics::error("too_large");
-                metrics::request(rpc, "too_large", t0.elapsed());
+                resp.headers_mut().insert(KIND_HEADER, axum::http::HeaderValue::from_static("too_large"));
             }
-            Ok(resp)
+            done(resp)
         })
-    }
-}
-
-/// Records the request metrics of an RPC's outcome.
-fn observe<T>(rpc: &'static str, t0: Instant, r: Result<T, ServiceError>) -> Result<T, Status> {
-    let code = match &r {
-        Ok(_) => "ok",
-        Err(e) => {
-            metrics::error(e.kind());
-            e.kind()
-        }
-    };
-    metrics::request(rpc, code, t0.elapsed());
-    r.map_err(Status::from)
-}
-
-type CallOptions = (Option<usize>, Option<f64>, Option<Method>);
-
-fn options(o: Option<proto::RegisterOptions>) -> Result<CallOptions, ServiceError> {
-    let o = o.unwrap_or_default();
-    let method = match proto::Method::try_from(o.method) {
-        Ok(proto::Method::Unspecified | proto::Method::Auto) => None,
-        Ok(proto::Method::Geometric) => Some(Method::Geometric),
-        Ok(proto::Method::Learned) => Some(Method::LearnedFocusing),
-        Ok(proto::Method::LearnedMatching) => Some(Method::LearnedMatching),
-        Ok(proto::Method::LearnedFull) => Some(Method::LearnedFull),
-        Ok(proto::Method::Masked) => Some(Method::Masked),
-        Ok(proto::Method::LearnedMasked) => Some(Method::LearnedMasked),
-        Ok(proto::Method::Cascade) => Some(Method::Cascade),
-        Err(_) => return Err(ServiceError::InvalidArgument(format!("unknown method {}", o.method))),
-    };
-    let max = (o.max_instances > 0).then_some(o.max_instances as usize);
-    Ok((max, o.min_confidence, method))
-}
-
-fn reply(r: RegisterReply) -> proto::RegisterResponse {
-    let t = &r.registration.timing;
-    proto::RegisterResponse {
-        instances: r
-            .registration
-            .instances
-            .iter()
-            .map(|i| {
-                let q = i.pose.rotation;
-                let tr = i.pose.translation.vector;
-                proto::Instance {
-                    pose: crate::geometry::transform::pose_to_row_major(&i.pose).to_vec(),
-                    rotation: Some(proto::Quaternion { w: q.w, x: q.i, y: q.j, z: q.k }),
-                    translation: Some(proto::Vec3 { x: tr.x, y: tr.y, z: tr.z }),
-                    confidence: i.confidence,
-                    center: Some(proto::Vec3 { x: i.center.x, y: i.center.y, z: i.center.z }),
-                    inlier_ratio: i.inlier_ratio,
-                }
-            })
-            .collect(),
-        timing: Some(proto::Timing {
-            queue_ms: t.queue,
-            preprocess_ms: t.preprocess,
-            focus_ms: t.focus,
-            match_ms: t.matching,
-            refine_ms: t.refine,
-            total_ms: t.total,
-        }),
-        model_id: r.model_id,
-        model_version: r.model_version,
-    }
-}
-
-/// A registry view as the protobuf message.
-pub fn model_info(v: &ModelView) -> proto::ModelInfo {
-    let status = match v.status.as_str() {
-        "pending" => proto::ModelStatus::Pending,
-        "ready" => proto::ModelStatus::Ready,
-        "failed" => proto::ModelStatus::Failed,
-        _ => proto::ModelStatus::Unspecified,
-    };
-    proto::ModelInfo {
-        id: v.id.clone(),
-        version: v.version,
-        status: status as i32,
-        error: v.error.clone().unwrap_or_default(),
-        diameter_m: v.diameter_m.unwrap_or(0.0),
-        voxel_size_m: v.voxel_size_m.unwrap_or(0.0),
-        num_vertices: v.num_vertices,
-        num_faces: v.num_faces,
-        num_samples: v.num_samples.unwrap_or(0),
-        feature_version: v.feature_version,
-        created: v.created.clone(),
-        pending_version: v.pending_version,
-        source_format: v.source_format.clone(),
     }
 }
 
@@ -334,132 +263,89 @@ impl RegistrationService for GrpcApi {
         &self,
         req: Request<proto::RegisterRequest>,
     ) -> Result<Response<proto::RegisterResponse>, Status> {
-        let t0 = Instant::now();
         let deadline = deadline_of(&req);
-        let r = async {
-            let m = req.into_inner();
-            let scene = match m.scene {
-                Some(register_request::Scene::XyzF32(b)) => SceneInput::XyzF32(b),
-                Some(register_request::Scene::File(b)) => SceneInput::File(b),
-                None => return Err(ServiceError::InvalidArgument("no scene: set xyz_f32 or file".into())),
-            };
-            let (max_instances, min_confidence, method) = options(m.options)?;
-            let call =
-                RegisterCall { model_id: m.model_id, scene, max_instances, min_confidence, method, deadline };
-            self.dispatcher.register(call).await.map(reply)
-        }
-        .await;
-        observe("Register", t0, r).map(Response::new)
+        let m = req.into_inner();
+        let call = options_from_proto(m.options)?.call(m.model_id, scene_from_proto(m.scene)?, deadline);
+        let reply = self.dispatcher.register(call).await?;
+        Ok(Response::new(register_response(&reply)))
     }
 
     async fn register_stream(
         &self,
         req: Request<Streaming<proto::RegisterChunk>>,
     ) -> Result<Response<proto::RegisterResponse>, Status> {
-        let t0 = Instant::now();
         let deadline = deadline_of(&req);
-        let r = async {
-            let (header, data) = collect(
-                req.into_inner(),
-                self.max_request_bytes,
-                "streamed scene",
-                self.max_request_bytes,
-                |m: proto::RegisterChunk| {
-                    m.part.map(|p| match p {
-                        register_chunk::Part::Header(h) => Ok(h),
-                        register_chunk::Part::Data(d) => Err(d),
-                    })
-                },
-            )
-            .await?;
-            let scene = match proto::SceneEncoding::try_from(header.encoding) {
-                Ok(proto::SceneEncoding::Unspecified | proto::SceneEncoding::XyzF32) => {
-                    SceneInput::XyzF32(data)
-                }
-                Ok(proto::SceneEncoding::File) => SceneInput::File(data),
-                Err(_) => {
-                    return Err(ServiceError::InvalidArgument(format!(
-                        "unknown encoding {}",
-                        header.encoding
-                    )));
-                }
-            };
-            let (max_instances, min_confidence, method) = options(header.options)?;
-            let call = RegisterCall {
-                model_id: header.model_id,
-                scene,
-                max_instances,
-                min_confidence,
-                method,
-                deadline,
-            };
-            self.dispatcher.register(call).await.map(reply)
-        }
-        .await;
-        observe("RegisterStream", t0, r).map(Response::new)
+        let (header, data) = collect(
+            req.into_inner(),
+            self.max_request_bytes,
+            "streamed scene",
+            self.max_request_bytes,
+            |m: proto::RegisterChunk| {
+                m.part.map(|p| match p {
+                    register_chunk::Part::Header(h) => Ok(h),
+                    register_chunk::Part::Data(d) => Err(d),
+                })
+            },
+        )
+        .await?;
+        let scene = streamed_scene(header.encoding, data)?;
+        let call = options_from_proto(header.options)?.call(header.model_id, scene, deadline);
+        let reply = self.dispatcher.register(call).await?;
+        Ok(Response::new(register_response(&reply)))
     }
 
     async fn list_models(
         &self,
         _: Request<proto::ListModelsRequest>,
     ) -> Result<Response<proto::ListModelsResponse>, Status> {
-        let t0 = Instant::now();
         let models = self.dispatcher.list_models().iter().map(model_info).collect();
-        observe("ListModels", t0, Ok(proto::ListModelsResponse { models })).map(Response::new)
+        Ok(Response::new(proto::ListModelsResponse { models }))
     }
 
     async fn get_model(
         &self,
         req: Request<proto::GetModelRequest>,
     ) -> Result<Response<proto::ModelInfo>, Status> {
-        let t0 = Instant::now();
-        let r = self.dispatcher.get_model(&req.into_inner().id).map(|v| model_info(&v));
-        observe("GetModel", t0, r).map(Response::new)
+        let v = self.dispatcher.get_model(&req.into_inner().id)?;
+        Ok(Response::new(model_info(&v)))
     }
 
     async fn delete_model(
         &self,
         req: Request<proto::DeleteModelRequest>,
     ) -> Result<Response<proto::DeleteModelResponse>, Status> {
-        let t0 = Instant::now();
-        let r = self
-            .dispatcher
-            .delete_model(req.into_inner().id)
-            .await
-            .map(|_| proto::DeleteModelResponse { deleted: true });
-        observe("DeleteModel", t0, r).map(Response::new)
+        self.dispatcher.delete_model(req.into_inner().id).await?;
+        Ok(Response::new(proto::DeleteModelResponse { deleted: true }))
     }
 
     async fn upload_model(
         &self,
         req: Request<Streaming<proto::UploadModelChunk>>,
     ) -> Result<Response<proto::ModelInfo>, Status> {
-        let t0 = Instant::now();
-        let r = async {
-            let (header, data) = collect(
-                req.into_inner(),
-                self.max_upload_bytes,
-                "streamed model upload",
-                self.max_request_bytes,
-                |m: proto::UploadModelChunk| {
-                    m.part.map(|p| match p {
-                        upload_model_chunk::Part::Header(h) => Ok(h),
-                        upload_model_chunk::Part::Data(d) => Err(d),
-                    })
-                },
-            )
-            .await?;
-            let format =
-                match header.format.as_str() {
-                    "" => None,
-                    f => Some(Format::from_extension(f).ok_or_else(|| {
-                        ServiceError::InvalidArgument(format!("unknown model format {f:?}"))
-                    })?),
-                };
-            self.dispatcher.upload_model(header.id, data, format).await.map(|v| model_info(&v))
-        }
-        .await;
-        observe("UploadModel", t0, r).map(Response::new)
+        let deadline = deadline_of(&req);
+        let (header, data) = collect(
+            req.into_inner(),
+            self.max_upload_bytes,
+            "streamed model upload",
+            self.max_request_bytes,
+            |m: proto::UploadModelChunk| {
+                m.part.map(|p| match p {
+                    upload_model_chunk::Part::Header(h) => Ok(h),
+                    upload_model_chunk::Part::Data(d) => Err(d),
+                })
+            },
+        )
+        .await?;
+        let format = format_by_name(&header.format)?;
+        let v = self.dispatcher.upload_model(header.id, data, format, deadline).await?;
+        Ok(Response::new(model_info(&v)))
+    }
+
+    async fn get_info(
+        &self,
+        _: Request<proto::GetInfoRequest>,
+    ) -> Result<Response<proto::ServerInfo>, Status> {
+        Ok(Response::new(server_info(self.dispatcher.info())))
     }
 }
 
@@ -476,5 +362,23 @@ mod tests {
         for bad in ["", "S", "5", "5x", "-5S", "123456789S", "1.5S"] {
             assert_eq!(parse_grpc_timeout(bad), None, "{bad}");
         }
+    }
+
+    #[test]
+    fn every_rpc_of_the_service_has_a_role() {
+        use prost::Message;
+        let fds = prost_types::FileDescriptorSet::decode(super::super::proto::FILE_DESCRIPTOR_SET).unwrap();
+        let service =
+            fds.file.iter().flat_map(|f| &f.service).find(|s| s.name() == "RegistrationService").unwrap();
+        let mut declared: Vec<&str> = service.method.iter().map(|m| m.name()).collect();
+        let mut listed: Vec<&str> = RPCS.iter().map(|r| r.0).collect();
+        declared.sort();
+        listed.sort();
+        assert_eq!(declared, listed, "RPCS and the proto disagree");
+        for (rpc, role) in RPCS {
+            assert_eq!(role == Role::Admin, matches!(rpc, "UploadModel" | "DeleteModel"), "{rpc}");
+        }
+        assert_eq!(rpc_of("/focusreg.v1.RegistrationService/GetInfo"), ("GetInfo", Role::Client));
+        assert_eq!(rpc_of("/focusreg.v1.RegistrationService/Nope").0, "unknown");
     }
 }

@@ -1,29 +1,35 @@
 //! The registration service: gRPC and HTTP adapters over one dispatcher.
 //!
 //! ```text
-//! grpc.rs / http.rs   protocol adapters: decode, call the dispatcher, encode
+//! grpc.rs / http/     protocol adapters: decode, call the dispatcher, encode (their one access,
+//!                     deadline and metrics layer each)
+//! convert.rs          every conversion between protocol types and the dispatcher's
 //! dispatcher.rs       admission, deadlines, registry calls, staged registration
-//! scheduler.rs        scene and match queues, dynamic batchers, worker threads
-//! registry.rs         models: versions, background preparation, atomic swap
+//! executor.rs         the worker pool: two lanes (scene, match), typed jobs, job hygiene
+//! registry.rs         models: versions, background preparation, snapshot swap
 //! store.rs            where models persist (local data directory)
-//! viewer.rs           the web viewer at /ui (embedded page, three.js) and its point endpoints
-//! pg_store.rs         the store shared by many replicas (PostgreSQL, LISTEN/NOTIFY)
+//! pg_store.rs         the store shared by many replicas (PostgreSQL, pooled, TLS, LISTEN/NOTIFY)
+//! listener.rs         accept loops: connection caps, read timeouts, TLS handshakes
+//! info.rs             what the server runs (GET /v1/info, GetInfo)
+//! error.rs            the one error type and its HTTP / gRPC mapping
 //! ```
 
 pub mod auth;
 pub mod config;
+pub mod convert;
 pub mod dispatcher;
 pub mod error;
+pub mod executor;
 pub mod faults;
 pub mod grpc;
 pub mod http;
+pub mod info;
+pub mod listener;
 pub mod metrics;
 pub mod pg_store;
 pub mod proto;
 pub mod registry;
 pub mod scene_input;
-pub mod scheduler;
 pub mod server;
 pub mod store;
 pub mod tls;
-pub mod viewer;

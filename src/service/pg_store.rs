@@ -13,16 +13,25 @@
 //! learn of it when it commits; [`watch`] listens for it, with a periodic poll as the fallback
 //! for a lost notification or connection. The replica that received an upload computes and
 //! stores its features; the others load them rather than computing them again.
+//! `focusreg_model_extras` holds what the networks computed from a version.
+//!
+//! Connections come from a pool (r2d2), so the registry's store calls from several blocking
+//! threads do not queue behind one connection, and go over TLS as the URL's `sslmode` says,
+//! with libpq's meaning: `disable` plain text; `prefer` (the default) TLS when the server
+//! offers it and `require` TLS always, both without certificate verification (encryption
+//! against passive listeners, as libpq does); `verify-full` TLS with the server's certificate
+//! checked against `sslrootcert=PATH` and its host name.
 
 use std::sync::Arc;
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
 use postgres::error::SqlState;
 use postgres::fallible_iterator::FallibleIterator;
-use postgres::{Client, NoTls};
+use postgres::{Client, Config};
+use r2d2_postgres::PostgresConnectionManager;
+use tokio_postgres_rustls::MakeRustlsConnect;
 
 use super::store::{ModelStore, StoreError, StoredModel, StoredState, VersionMeta, verify_source};
 
@@ -42,15 +51,27 @@ CREATE TABLE IF NOT EXISTS focusreg_model_versions (
     source BYTEA NOT NULL,
     features BYTEA,
     PRIMARY KEY (id, version)
+);
+CREATE TABLE IF NOT EXISTS focusreg_model_extras (
+    id TEXT NOT NULL,
+    version BIGINT NOT NULL,
+    name TEXT NOT NULL,
+    bytes BYTEA NOT NULL,
+    PRIMARY KEY (id, version, name),
+    FOREIGN KEY (id, version) REFERENCES focusreg_model_versions (id, version) ON DELETE CASCADE
 );";
 
 /// Serialises schema creation among replicas starting together (an arbitrary constant).
 const SCHEMA_LOCK: i64 = 0x666f_6375_7372_6567;
 
-/// A PostgreSQL-backed [`ModelStore`]. The connection is re-opened after it breaks.
+/// Connections the pool keeps open at most: one per blocking store call in flight is plenty
+/// (uploads, preparations, syncs and deletes of one replica).
+const POOL_SIZE: u32 = 4;
+
+/// A PostgreSQL-backed [`ModelStore`] over a connection pool; broken connections are
+/// replaced by the pool.
 pub struct PgStore {
-    url: String,
-    client: Mutex<Option<Client>>,
+    pool: r2d2::Pool<PostgresConnectionManager<MakeRustlsConnect>>,
 }
 
 fn db(e: postgres::Error) -> StoreError {
@@ -76,10 +97,114 @@ pub fn is_postgres_url(s: &str) -> bool {
     s.starts_with("postgres://") || s.starts_with("postgresql://")
 }
 
+/// A store URL with `sslmode` and `sslrootcert` taken apart: tokio-postgres knows `disable`,
+/// `prefer` and `require` only, and no `sslrootcert`.
+pub struct PgUrl {
+    pub config: Config,
+    pub tls: MakeRustlsConnect,
+}
+
+/// Parses a `postgres://` URL and builds the TLS connector its `sslmode` asks for.
+pub fn parse_url(url: &str) -> Result<PgUrl, StoreError> {
+    let bad = |m: String| StoreError::Backend(format!("store URL: {m}"));
+    let (base, query) = url.split_once('?').unwrap_or((url, ""));
+    let (mut mode, mut root) = ("prefer".to_string(), None::<String>);
+    let mut kept = Vec::new();
+    for kv in query.split('&').filter(|s| !s.is_empty()) {
+        match kv.split_once('=') {
+            Some(("sslmode", v)) => mode = v.to_string(),
+            Some(("sslrootcert", v)) => root = Some(v.to_string()),
+            _ => kept.push(kv),
+        }
+    }
+    let pg_mode = match mode.as_str() {
+        "disable" | "prefer" | "require" => mode.as_str(),
+        "verify-full" => "require",
+        other => {
+            return Err(bad(format!(
+                "sslmode={other} is not supported (disable, prefer, require, verify-full)"
+            )));
+        }
+    };
+    kept.push(match pg_mode {
+        "disable" => "sslmode=disable",
+        "prefer" => "sslmode=prefer",
+        _ => "sslmode=require",
+    });
+    let config: Config = format!("{base}?{}", kept.join("&")).parse().map_err(|e| bad(format!("{e}")))?;
+    let provider = Arc::new(super::tls::ring_provider());
+    let builder = rustls::ClientConfig::builder_with_provider(Arc::clone(&provider))
+        .with_safe_default_protocol_versions()
+        .map_err(|e| bad(e.to_string()))?;
+    let client = if mode == "verify-full" {
+        let path = root.ok_or_else(|| bad("sslmode=verify-full needs sslrootcert=PATH".into()))?;
+        let pem = std::fs::read(&path).map_err(|e| bad(format!("sslrootcert {path}: {e}")))?;
+        let mut roots = rustls::RootCertStore::empty();
+        for cert in rustls_pki_types::pem::PemObject::pem_slice_iter(&pem) {
+            let cert: rustls_pki_types::CertificateDer =
+                cert.map_err(|e| bad(format!("sslrootcert {path}: {e}")))?;
+            roots.add(cert).map_err(|e| bad(format!("sslrootcert {path}: {e}")))?;
+        }
+        builder.with_root_certificates(roots).with_no_client_auth()
+    } else {
+        builder
+            .dangerous()
+            .with_custom_certificate_verifier(Arc::new(EncryptOnly(provider)))
+            .with_no_client_auth()
+    };
+    Ok(PgUrl { config, tls: MakeRustlsConnect::new(client) })
+}
+
+/// libpq's `prefer` / `require`: the channel is encrypted, the certificate not checked.
+#[derive(Debug)]
+struct EncryptOnly(Arc<rustls::crypto::CryptoProvider>);
+
+impl rustls::client::danger::ServerCertVerifier for EncryptOnly {
+    fn verify_server_cert(
+        &self,
+        _end_entity: &rustls_pki_types::CertificateDer<'_>,
+        _intermediates: &[rustls_pki_types::CertificateDer<'_>],
+        _server_name: &rustls_pki_types::ServerName<'_>,
+        _ocsp_response: &[u8],
+        _now: rustls_pki_types::UnixTime,
+    ) -> Result<rustls::client::danger::ServerCertVerified, rustls::Error> {
+        Ok(rustls::client::danger::ServerCertVerified::assertion())
+    }
+
+    fn verify_tls12_signature(
+        &self,
+        message: &[u8],
+        cert: &rustls_pki_types::CertificateDer<'_>,
+        dss: &rustls::DigitallySignedStruct,
+    ) -> Result<rustls::client::danger::HandshakeSignatureValid, rustls::Error> {
+        rustls::crypto::verify_tls12_signature(message, cert, dss, &self.0.signature_verification_algorithms)
+    }
+
+    fn verify_tls13_signature(
+        &self,
+        message: &[u8],
+        cert: &rustls_pki_types::CertificateDer<'_>,
+        dss: &rustls::DigitallySignedStruct,
+    ) -> Result<rustls::client::danger::HandshakeSignatureValid, rustls::Error> {
+        rustls::crypto::verify_tls13_signature(message, cert, dss, &self.0.signature_verification_algorithms)
+    }
+
+    fn supported_verify_schemes(&self) -> Vec<rustls::SignatureScheme> {
+        self.0.signature_verification_algorithms.supported_schemes()
+    }
+}
+
 impl PgStore {
     /// Connects and creates the tables if they are missing.
     pub fn open(url: &str) -> Result<Self, StoreError> {
-        let store = Self { url: url.to_string(), client: Mutex::new(None) };
+        let PgUrl { config, tls } = parse_url(url)?;
+        let pool = r2d2::Pool::builder()
+            .max_size(POOL_SIZE)
+            .min_idle(Some(1))
+            .connection_timeout(Duration::from_secs(10))
+            .build(PostgresConnectionManager::new(config, tls))
+            .map_err(|e| StoreError::Backend(format!("postgres: {e}")))?;
+        let store = Self { pool };
         store.with(|c| {
             let mut tx = c.transaction()?;
             tx.execute("SELECT pg_advisory_xact_lock($1)", &[&SCHEMA_LOCK])?;
@@ -91,19 +216,10 @@ impl PgStore {
         Ok(store)
     }
 
-    /// Runs `f` on the connection, connecting first if there is none; a broken connection is
-    /// dropped so that the next call connects again.
+    /// Runs `f` on a pooled connection.
     fn with<T>(&self, f: impl FnOnce(&mut Client) -> Result<T, postgres::Error>) -> Result<T, StoreError> {
-        let mut guard = self.client.lock().expect("store connection lock");
-        if guard.as_ref().is_none_or(|c| c.is_closed()) {
-            *guard = Some(Client::connect(&self.url, NoTls).map_err(db)?);
-        }
-        let client = guard.as_mut().expect("connected");
-        let out = f(client);
-        if client.is_closed() {
-            *guard = None;
-        }
-        out.map_err(db)
+        let mut conn = self.pool.get().map_err(|e| StoreError::Backend(format!("postgres: {e}")))?;
+        f(&mut conn).map_err(db)
     }
 
     /// Runs `f` in a transaction that notifies the other replicas about `id` when it commits.
@@ -218,6 +334,27 @@ impl ModelStore for PgStore {
         verify_source(meta, bytes, &format!("{}/{}/source", meta.id, meta.version))
     }
 
+    fn put_extra(&self, id: &str, version: u64, name: &str, bytes: &[u8]) -> Result<(), StoreError> {
+        self.with(|c| {
+            c.execute(
+                "INSERT INTO focusreg_model_extras (id, version, name, bytes) VALUES ($1, $2, $3, $4)
+                 ON CONFLICT (id, version, name) DO UPDATE SET bytes = EXCLUDED.bytes",
+                &[&id, &(version as i64), &name, &bytes],
+            )
+        })
+        .map(|_| ())
+    }
+
+    fn load_extra(&self, id: &str, version: u64, name: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        let row = self.with(|c| {
+            c.query_opt(
+                "SELECT bytes FROM focusreg_model_extras WHERE id = $1 AND version = $2 AND name = $3",
+                &[&id, &(version as i64), &name],
+            )
+        })?;
+        Ok(row.map(|r| r.get::<_, Vec<u8>>(0)))
+    }
+
     fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError> {
         let n = self.write_notify(id, |tx| {
             tx.execute(
@@ -259,15 +396,16 @@ pub fn watch(
     poll: Duration,
     stop: Arc<AtomicBool>,
     on_change: impl Fn() + Send + 'static,
-) -> JoinHandle<()> {
-    let url = url.to_string();
-    std::thread::Builder::new()
+) -> Result<JoinHandle<()>, StoreError> {
+    let PgUrl { config, tls } = parse_url(url)?;
+    Ok(std::thread::Builder::new()
         .name("focusreg-store-watch".into())
         .spawn(move || {
             let mut conn: Option<Client> = None;
             while !stop.load(Ordering::Relaxed) {
                 if conn.as_ref().is_none_or(|c| c.is_closed()) {
-                    conn = Client::connect(&url, NoTls)
+                    conn = config
+                        .connect(tls.clone())
                         .and_then(|mut c| c.batch_execute(&format!("LISTEN {CHANNEL}")).map(|_| c))
                         .inspect_err(|e| tracing::warn!("store notifications unavailable, polling: {e}"))
                         .ok();
@@ -292,5 +430,36 @@ pub fn watch(
                 }
             }
         })
-        .expect("spawn store watch thread")
+        .expect("spawn store watch thread"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ssl_modes_are_understood_and_unknown_ones_refused() {
+        for url in [
+            "postgres://u:p@localhost/db",
+            "postgres://u:p@localhost/db?sslmode=disable",
+            "postgres://u:p@localhost/db?sslmode=require",
+            "postgresql://u@localhost:5433/db?application_name=focusreg&sslmode=prefer",
+        ] {
+            let u = parse_url(url).unwrap_or_else(|e| panic!("{url}: {e}"));
+            assert_eq!(u.config.get_dbname(), Some("db"), "{url}");
+        }
+        assert_eq!(
+            parse_url("postgres://localhost/db?sslmode=require").unwrap().config.get_ssl_mode(),
+            postgres::config::SslMode::Require
+        );
+        for bad in
+            ["postgres://localhost/db?sslmode=verify-ca", "postgres://localhost/db?sslmode=verify-full"]
+        {
+            assert!(parse_url(bad).is_err(), "{bad}");
+        }
+        let e = parse_url("postgres://localhost/db?sslmode=verify-full&sslrootcert=/nonexistent.pem")
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("/nonexistent.pem"), "{e}");
+    }
 }

@@ -5,14 +5,26 @@
 //! features are computed in the background. Only when they are stored does the version become
 //! the served one, in one swap, so requests keep using the old version until then. Requests hold
 //! an `Arc` of the model they started with, so deleting or replacing a model under them is safe.
+//!
+//! Concurrency: readers (get, list, every registration) load an immutable [`Snapshot`] that
+//! is replaced whole after a change, and never wait. Changes edit a copy under a short lock
+//! that is never held across store I/O or feature computation; a version is *reserved* under
+//! it, so two uploads of one id cannot both get the same number. Store I/O of one id is
+//! serialised by a lock of that id only (an upload, its preparation and a delete of the same id
+//! must reach the store in order), so a slow store (a PostgreSQL insert of a large upload)
+//! holds up nothing but later writes of that id.
 
-use std::collections::BTreeMap;
-use std::sync::{Arc, RwLock};
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use arc_swap::ArcSwap;
 
 use super::error::ServiceError;
 use super::store::{ModelStore, StoreError, StoredState, VersionMeta, now_rfc3339};
 use crate::cloud::{Format, ReadOptions, Shape, read_bytes};
-use crate::model::store::{StoreError as DecodeError, decode, encode};
+use crate::learned::ModelBranch;
+use crate::model::store::{ModelFileError, decode, encode};
 use crate::model::{FEATURE_VERSION, PrepareParams, PreparedModel};
 
 /// Limits of what the registry accepts.
@@ -57,12 +69,41 @@ pub struct Served {
     pub model: Arc<PreparedModel>,
 }
 
+/// A model's status as the API reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelStatus {
+    /// Stored, features being computed (or, in a shared store, not loaded here yet).
+    Pending,
+    Ready,
+    /// The newest version could not be prepared; see `error`.
+    Failed,
+}
+
+impl ModelStatus {
+    pub const ALL: [ModelStatus; 3] = [ModelStatus::Pending, ModelStatus::Ready, ModelStatus::Failed];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelStatus::Pending => "pending",
+            ModelStatus::Ready => "ready",
+            ModelStatus::Failed => "failed",
+        }
+    }
+}
+
 /// One model id: the served version and the newest one (the same, or a newer pending/failed).
 #[derive(Clone)]
 struct Record {
     serving: Option<Served>,
     newest: VersionMeta,
+    /// Which upload `newest` came from: a preparation whose upload was superseded or deleted
+    /// (even by one that reused the version number) finds another token and stores nothing.
+    token: u64,
 }
+
+/// What readers see: every model, immutable once published.
+type Snapshot = BTreeMap<String, Record>;
 
 /// A model as reported by the API.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, utoipa::ToSchema)]
@@ -70,8 +111,7 @@ pub struct ModelView {
     pub id: String,
     /// Served version, or the newest when none is served yet.
     pub version: u64,
-    /// `pending`, `ready` or `failed`.
-    pub status: String,
+    pub status: ModelStatus,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
     pub diameter_m: Option<f64>,
@@ -91,18 +131,23 @@ pub struct ModelView {
 pub struct PrepareTask {
     pub meta: VersionMeta,
     source: Arc<Shape>,
+    token: u64,
 }
 
 /// The registry over a store.
 pub struct Registry {
     store: Arc<dyn ModelStore>,
-    records: RwLock<BTreeMap<String, Record>>,
+    snapshot: ArcSwap<Snapshot>,
+    /// Held only to edit a copy of the snapshot (and the reservations) and publish it.
+    changes: Mutex<BTreeMap<String, u64>>,
+    /// Serialises store I/O per id (see the module comment).
+    id_locks: Mutex<BTreeMap<String, Arc<Mutex<()>>>>,
+    tokens: AtomicU64,
     limits: RegistryLimits,
     params: PrepareParams,
-    /// Set once at start-up when the focusing network loaded: its model branch is part of
-    /// every model's precomputed features.
-    focus_net: std::sync::OnceLock<Arc<crate::learned::FocusNetwork>>,
-    match_net: std::sync::OnceLock<Arc<crate::learned::MatchNetwork>>,
+    /// The networks whose model branch is part of every model's precomputed features, set
+    /// once at start-up.
+    branches: OnceLock<Vec<Arc<dyn ModelBranch>>>,
 }
 
 /// Model ids: 1-64 characters of `A-Z a-z 0-9 . _ -`, not starting with `.` or `-`; ids are
@@ -140,23 +185,27 @@ impl Registry {
     ) -> Result<(Self, Vec<PrepareTask>), ServiceError> {
         let reg = Self {
             store,
-            records: RwLock::new(BTreeMap::new()),
+            snapshot: ArcSwap::from_pointee(Snapshot::new()),
+            changes: Mutex::new(BTreeMap::new()),
+            id_locks: Mutex::new(BTreeMap::new()),
+            tokens: AtomicU64::new(1),
             limits,
             params,
-            focus_net: Default::default(),
-            match_net: Default::default(),
+            branches: OnceLock::new(),
         };
         let mut tasks = Vec::new();
+        let mut snapshot = Snapshot::new();
         for stored in reg.store.list().map_err(store_err)? {
             for (version, why) in &stored.broken {
                 tracing::error!(id = %stored.id, version, "unreadable model metadata: {why}");
             }
             let Some(newest) = stored.versions.last().cloned() else { continue };
-            let mut record = Record { serving: None, newest: newest.clone() };
+            let token = reg.next_token();
+            let mut record = Record { serving: None, newest: newest.clone(), token };
             if let Some(cur) = stored.current.and_then(|v| stored.versions.iter().find(|m| m.version == v)) {
                 match reg.load_served(cur) {
                     Ok(Some(served)) => record.serving = Some(served),
-                    Ok(None) => match reg.recompute_task(cur) {
+                    Ok(None) => match reg.recompute_task(cur, token) {
                         Ok(task) => tasks.push(task),
                         // The source cannot be prepared again (corrupt): the model is failed.
                         Err(reason) if cur.version == newest.version => {
@@ -177,14 +226,34 @@ impl Registry {
                 && record.newest.state == StoredState::Pending
                 && record.serving.as_ref().is_none_or(|s| s.meta.version != newest.version)
             {
-                match reg.recompute_task(&newest) {
+                match reg.recompute_task(&newest, token) {
                     Ok(task) => tasks.push(task),
                     Err(reason) => record.newest.state = StoredState::Failed { reason },
                 }
             }
-            reg.records.write().expect("registry lock").insert(stored.id.clone(), record);
+            snapshot.insert(stored.id.clone(), record);
         }
+        reg.snapshot.store(Arc::new(snapshot));
         Ok((reg, tasks))
+    }
+
+    fn next_token(&self) -> u64 {
+        self.tokens.fetch_add(1, Ordering::Relaxed)
+    }
+
+    /// The store-I/O lock of one id.
+    fn id_lock(&self, id: &str) -> Arc<Mutex<()>> {
+        let mut locks = self.id_locks.lock().unwrap_or_else(|p| p.into_inner());
+        Arc::clone(locks.entry(id.to_string()).or_default())
+    }
+
+    /// Edits a copy of the snapshot and publishes it (short: no I/O in `f`).
+    fn publish<T>(&self, f: impl FnOnce(&mut Snapshot, &mut BTreeMap<String, u64>) -> T) -> T {
+        let mut reserved = self.changes.lock().unwrap_or_else(|p| p.into_inner());
+        let mut next = Snapshot::clone(&self.snapshot.load());
+        let out = f(&mut next, &mut reserved);
+        self.snapshot.store(Arc::new(next));
+        out
     }
 
     /// Reads and verifies a version's features; `Ok(None)` when they must be recomputed.
@@ -194,7 +263,7 @@ impl Registry {
         };
         match decode(&bytes) {
             Ok(model) => Ok(Some(Served { meta: meta.clone(), model: Arc::new(model) })),
-            Err(DecodeError::FeatureVersion { found, expected }) => {
+            Err(ModelFileError::FeatureVersion { found, expected }) => {
                 tracing::info!(id = %meta.id, found, expected, "features from another build: recomputing");
                 Ok(None)
             }
@@ -204,12 +273,12 @@ impl Registry {
 
     /// The task that prepares a stored version again; when its source is unusable, the version
     /// is marked failed in the store and the reason returned.
-    fn recompute_task(&self, meta: &VersionMeta) -> Result<PrepareTask, String> {
+    fn recompute_task(&self, meta: &VersionMeta, token: u64) -> Result<PrepareTask, String> {
         match self.store.load_source(meta).map_err(|e| e.to_string()).and_then(|bytes| {
             read_bytes(&bytes, Format::from_extension(&meta.source_format), &self.read_options())
                 .map_err(|e| e.to_string())
         }) {
-            Ok(shape) => Ok(PrepareTask { meta: meta.clone(), source: Arc::new(shape) }),
+            Ok(shape) => Ok(PrepareTask { meta: meta.clone(), source: Arc::new(shape), token }),
             Err(reason) => {
                 tracing::error!(id = %meta.id, version = meta.version, "stored source unusable: {reason}");
                 self.mark_failed_meta(meta, &reason);
@@ -231,7 +300,7 @@ impl Registry {
     }
 
     /// Validates an upload, stores it as a new pending version and returns the task that
-    /// prepares it. Runs file parsing, so call it from a blocking thread.
+    /// prepares it. Runs file parsing and store I/O, so call it from a blocking thread.
     pub fn begin_upload(
         &self,
         id: &str,
@@ -244,23 +313,38 @@ impl Registry {
             Shape::Mesh(m) => (m.vertices.len() as u64, m.faces.len() as u64),
             Shape::Cloud(c) => (c.len() as u64, 0),
         };
-        let mut records = self.records.write().expect("registry lock");
-        let version = match records.get(id) {
-            Some(r) if r.newest.state == StoredState::Pending => {
+        // Reserve the version: short, in memory.
+        let version = {
+            let snapshot = self.snapshot.load();
+            let mut reserved = self.changes.lock().unwrap_or_else(|p| p.into_inner());
+            if let Some(v) = reserved.get(id) {
                 return Err(ServiceError::AlreadyExists(format!(
-                    "model '{id}' version {} is still being prepared; retry when it is ready",
-                    r.newest.version
+                    "model '{id}' version {v} is being stored; retry when it is ready"
                 )));
             }
-            Some(r) => r.newest.version + 1,
-            None if records.len() >= self.limits.max_models => {
-                return Err(ServiceError::TooLarge {
-                    what: "models in the registry".into(),
-                    size: records.len() as u64 + 1,
-                    limit: self.limits.max_models as u64,
-                });
-            }
-            None => 1,
+            let version = match snapshot.get(id) {
+                Some(r) if r.newest.state == StoredState::Pending => {
+                    return Err(ServiceError::AlreadyExists(format!(
+                        "model '{id}' version {} is still being prepared; retry when it is ready",
+                        r.newest.version
+                    )));
+                }
+                Some(r) => r.newest.version + 1,
+                None => {
+                    let count =
+                        snapshot.len() + reserved.keys().filter(|k| !snapshot.contains_key(*k)).count();
+                    if count >= self.limits.max_models {
+                        return Err(ServiceError::TooLarge {
+                            what: "models in the registry".into(),
+                            size: count as u64 + 1,
+                            limit: self.limits.max_models as u64,
+                        });
+                    }
+                    1
+                }
+            };
+            reserved.insert(id.to_string(), version);
+            version
         };
         let meta = VersionMeta {
             id: id.to_string(),
@@ -273,28 +357,40 @@ impl Registry {
             num_faces,
             state: StoredState::Pending,
         };
-        // Stored under the lock, so two uploads of one id cannot both get this version.
-        self.store.put_version(&meta, bytes).map_err(store_err)?;
-        let serving = records.get(id).and_then(|r| r.serving.clone());
-        records.insert(id.to_string(), Record { serving, newest: meta.clone() });
-        let view = view_of(id, records.get(id).expect("just inserted"));
-        Ok((view, PrepareTask { meta, source: Arc::new(shape) }))
+        let token = self.next_token();
+        let lock = self.id_lock(id);
+        let _io = lock.lock().unwrap_or_else(|p| p.into_inner());
+        let stored = self.store.put_version(&meta, bytes).map_err(store_err);
+        let view = self.publish(|snap, reserved| {
+            reserved.remove(id);
+            stored.map(|_| {
+                let serving = snap.get(id).and_then(|r| r.serving.clone());
+                snap.insert(id.to_string(), Record { serving, newest: meta.clone(), token });
+                view_of(id, snap.get(id).expect("just inserted"))
+            })
+        })?;
+        Ok((view, PrepareTask { meta, source: Arc::new(shape), token }))
     }
 
-    /// Makes the focusing network's model branch part of the features computed from now on.
-    pub fn set_focus_network(&self, net: Arc<crate::learned::FocusNetwork>) {
-        let _ = self.focus_net.set(net);
+    /// Makes these networks' model branches part of the features computed from now on (set
+    /// once, at start-up, before any preparation runs).
+    pub fn set_branches(&self, branches: Vec<Arc<dyn ModelBranch>>) {
+        let _ = self.branches.set(branches);
     }
 
-    /// The same for the matching network's model branch.
-    pub fn set_match_network(&self, net: Arc<crate::learned::MatchNetwork>) {
-        let _ = self.match_net.set(net);
+    fn branches(&self) -> &[Arc<dyn ModelBranch>] {
+        self.branches.get().map_or(&[], Vec::as_slice)
+    }
+
+    /// Whether `task` is still the newest upload of its id.
+    fn is_current(&self, task_id: &str, token: u64) -> bool {
+        self.snapshot.load().get(task_id).is_some_and(|r| r.token == token)
     }
 
     /// Computes a task's features (CPU heavy: call from a blocking thread), stores them and
     /// swaps the version in; on failure the version is marked failed and the served one stays.
     pub fn complete(&self, task: PrepareTask) {
-        let PrepareTask { mut meta, source } = task;
+        let PrepareTask { mut meta, source, token } = task;
         let delay = super::faults::prepare_delay();
         if !delay.is_zero() {
             tracing::warn!(id = %meta.id, ?delay, "test fault: delaying the preparation");
@@ -307,52 +403,99 @@ impl Registry {
             Shape::Cloud(c) => PreparedModel::prepare_cloud(c, &self.params).map_err(|e| e.to_string()),
         }))
         .unwrap_or_else(|_| Err("internal error: model preparation panicked".into()));
-        let result = prepared.and_then(|mut model| {
-            if let Some(net) = self.focus_net.get() {
-                // Not fatal: learned focusing computes the branch per request when it is missing.
-                if let Err(e) = crate::learned::focuser::attach_model_features(&mut model, net) {
-                    tracing::warn!(id = %meta.id, error = %e, "model branch of the focusing network failed");
+        if let Ok(model) = &prepared {
+            for b in self.branches() {
+                // Not fatal: the network computes the branch at the first request otherwise.
+                if let Err(e) = b.prepare(model) {
+                    tracing::warn!(id = %meta.id, network = b.network_id(), error = %e, "model branch failed");
                 }
             }
-            if let Some(net) = self.match_net.get()
-                && let Err(e) = crate::learned::matcher::attach_match_features(&mut model, net)
-            {
-                tracing::warn!(id = %meta.id, error = %e, "model branch of the matching network failed");
-            }
+        }
+        let lock = self.id_lock(&meta.id);
+        let _io = lock.lock().unwrap_or_else(|p| p.into_inner());
+        // Deleted, or superseded while preparing: nothing to store or swap in.
+        if !self.is_current(&meta.id, token) {
+            return;
+        }
+        let result = prepared.and_then(|model| {
             self.store.put_features(&meta.id, meta.version, &encode(&model)).map_err(|e| e.to_string())?;
+            self.store_branches(&meta, &model);
+            meta.state = StoredState::Ready;
+            self.store
+                .update_meta(&meta)
+                .and_then(|_| self.store.set_current(&meta.id, meta.version))
+                .map_err(|e| format!("storing: {e}"))?;
             Ok(model)
         });
-        let mut records = self.records.write().expect("registry lock");
-        // Deleted, or superseded while preparing: nothing to swap in.
-        let Some(record) = records.get_mut(&meta.id).filter(|r| r.newest.version == meta.version) else {
-            return;
-        };
-        match result {
-            Ok(model) => {
-                meta.state = StoredState::Ready;
-                let stored = self
-                    .store
-                    .update_meta(&meta)
-                    .and_then(|_| self.store.set_current(&meta.id, meta.version));
-                if let Err(e) = stored {
-                    meta.state = StoredState::Failed { reason: format!("storing: {e}") };
-                    record.newest = meta;
-                    return;
+        let old = self.publish(|snap, _| {
+            let record = snap.get_mut(&meta.id).filter(|r| r.token == token)?;
+            match result {
+                Ok(model) => {
+                    let old = record.serving.replace(Served { meta: meta.clone(), model: Arc::new(model) });
+                    record.newest = meta.clone();
+                    // (A shared store's watcher may have loaded this very version already.)
+                    old.filter(|o| o.meta.version != meta.version)
                 }
-                let old = record.serving.replace(Served { meta: meta.clone(), model: Arc::new(model) });
-                record.newest = meta;
-                // (A shared store's watcher may have loaded this very version already.)
-                if let Some(old) = old.filter(|o| o.meta.version != record.newest.version)
-                    && let Err(e) = self.store.remove_version(&old.meta.id, old.meta.version)
-                {
-                    tracing::warn!(id = %old.meta.id, version = old.meta.version, "old version not removed: {e}");
+                Err(reason) => {
+                    tracing::warn!(id = %meta.id, version = meta.version, "model preparation failed: {reason}");
+                    self.mark_failed_meta(&meta, &reason);
+                    meta.state = StoredState::Failed { reason };
+                    record.newest = meta.clone();
+                    None
                 }
             }
-            Err(reason) => {
-                tracing::warn!(id = %meta.id, version = meta.version, "model preparation failed: {reason}");
-                self.mark_failed_meta(&meta, &reason);
-                meta.state = StoredState::Failed { reason };
-                record.newest = meta;
+        });
+        if let Some(old) = old {
+            for b in self.branches() {
+                b.forget(&old.model);
+            }
+            if let Err(e) = self.store.remove_version(&old.meta.id, old.meta.version) {
+                tracing::warn!(id = %old.meta.id, version = old.meta.version, "old version not removed: {e}");
+            }
+        }
+    }
+
+    /// Stores the networks' features of a version beside it (best effort: what is missing is
+    /// computed again at the next start).
+    fn store_branches(&self, meta: &VersionMeta, model: &PreparedModel) {
+        for b in self.branches() {
+            if let Some(bytes) = b.export(model)
+                && let Err(e) = self.store.put_extra(&meta.id, meta.version, b.network_id(), &bytes)
+            {
+                tracing::warn!(id = %meta.id, network = b.network_id(), "network features not stored: {e}");
+            }
+        }
+    }
+
+    /// Gives every served model the networks' features: read back from the store where they
+    /// were stored, computed (and stored) where not. Run once at start-up, in the background,
+    /// after [`Self::set_branches`].
+    pub fn restore_branches(&self) {
+        let snapshot = self.snapshot.load_full();
+        for served in snapshot.values().filter_map(|r| r.serving.as_ref()) {
+            let meta = &served.meta;
+            for b in self.branches() {
+                let stored = self.store.load_extra(&meta.id, meta.version, b.network_id());
+                match stored.map(|s| s.map(|bytes| b.import(&served.model, &bytes))) {
+                    Ok(Some(Ok(()))) => continue,
+                    Ok(Some(Err(e))) => {
+                        tracing::warn!(id = %meta.id, error = %e, "stored network features unusable")
+                    }
+                    Ok(None) => {}
+                    Err(e) => tracing::warn!(id = %meta.id, "reading network features: {e}"),
+                }
+                match b.prepare(&served.model) {
+                    Ok(()) => {
+                        let lock = self.id_lock(&meta.id);
+                        let _io = lock.lock().unwrap_or_else(|p| p.into_inner());
+                        if self.snapshot.load().get(&meta.id).is_some() {
+                            self.store_branches(meta, &served.model);
+                        }
+                    }
+                    Err(e) => {
+                        tracing::warn!(id = %meta.id, network = b.network_id(), error = %e, "model branch failed")
+                    }
+                }
             }
         }
     }
@@ -360,50 +503,55 @@ impl Registry {
     /// The served model of `id`.
     pub fn get_ready(&self, id: &str) -> Result<Served, ServiceError> {
         validate_id(id)?;
-        let records = self.records.read().expect("registry lock");
-        let r = records.get(id).ok_or_else(|| ServiceError::NotFound(id.to_string()))?;
+        let snapshot = self.snapshot.load();
+        let r = snapshot.get(id).ok_or_else(|| ServiceError::NotFound(id.to_string()))?;
         r.serving
             .clone()
-            .ok_or_else(|| ServiceError::NotReady { id: id.to_string(), state: status_of(r).into() })
+            .ok_or_else(|| ServiceError::NotReady { id: id.to_string(), state: status_of(r).name().into() })
     }
 
     pub fn get(&self, id: &str) -> Result<ModelView, ServiceError> {
         validate_id(id)?;
-        let records = self.records.read().expect("registry lock");
-        records.get(id).map(|r| view_of(id, r)).ok_or_else(|| ServiceError::NotFound(id.to_string()))
+        self.snapshot
+            .load()
+            .get(id)
+            .map(|r| view_of(id, r))
+            .ok_or_else(|| ServiceError::NotFound(id.to_string()))
     }
 
     pub fn list(&self) -> Vec<ModelView> {
-        self.records.read().expect("registry lock").iter().map(|(id, r)| view_of(id, r)).collect()
+        self.snapshot.load().iter().map(|(id, r)| view_of(id, r)).collect()
     }
 
-    /// Removes a model; requests already running keep their copy.
+    /// Removes a model; requests already running keep their copy. Store I/O, so call it from
+    /// a blocking thread.
     pub fn delete(&self, id: &str) -> Result<(), ServiceError> {
         validate_id(id)?;
-        let removed = self.records.write().expect("registry lock").remove(id);
-        if removed.is_none() {
-            return Err(ServiceError::NotFound(id.to_string()));
+        let lock = self.id_lock(id);
+        let _io = lock.lock().unwrap_or_else(|p| p.into_inner());
+        let removed = self.publish(|snap, _| snap.remove(id));
+        let Some(removed) = removed else { return Err(ServiceError::NotFound(id.to_string())) };
+        if let Some(served) = &removed.serving {
+            for b in self.branches() {
+                b.forget(&served.model);
+            }
         }
         self.store.delete_model(id).map_err(store_err)
     }
 
     /// Follows what other replicas did to a shared store: versions served there are loaded
     /// here (their stored features, never computed again), newer pending or failed versions
-    /// are shown, and models deleted there are dropped. Blocking (store reads); returns whether
-    /// anything changed.
+    /// are shown, and models deleted there are dropped. Blocking (store reads, outside any
+    /// lock); returns whether anything changed.
     pub fn sync(&self) -> Result<bool, ServiceError> {
-        // Listed under the read lock: an upload stores its version under the write lock, so
-        // the listing and the records agree on which ids exist.
-        let (stored, known) = {
-            let records = self.records.read().expect("registry lock");
-            let stored = self.store.list().map_err(store_err)?;
-            let known: BTreeMap<String, (Option<u64>, u64)> = records
-                .iter()
-                .map(|(id, r)| (id.clone(), (r.serving.as_ref().map(|s| s.meta.version), r.newest.version)))
-                .collect();
-            (stored, known)
-        };
-        // Load new served versions without holding the lock (features can be megabytes).
+        let known: BTreeMap<String, (Option<u64>, u64)> = self
+            .snapshot
+            .load()
+            .iter()
+            .map(|(id, r)| (id.clone(), (r.serving.as_ref().map(|s| s.meta.version), r.newest.version)))
+            .collect();
+        let stored = self.store.list().map_err(store_err)?;
+        // Load new served versions (features can be megabytes), and their networks' features.
         let mut loaded: BTreeMap<String, Served> = BTreeMap::new();
         for s in &stored {
             let Some(cur) = s.current.and_then(|v| s.versions.iter().find(|m| m.version == v)) else {
@@ -414,6 +562,11 @@ impl Registry {
             }
             match self.load_served(cur) {
                 Ok(Some(served)) => {
+                    for b in self.branches() {
+                        if let Ok(Some(bytes)) = self.store.load_extra(&cur.id, cur.version, b.network_id()) {
+                            let _ = b.import(&served.model, &bytes);
+                        }
+                    }
                     loaded.insert(s.id.clone(), served);
                 }
                 Ok(None) => {
@@ -424,43 +577,49 @@ impl Registry {
                 }
             }
         }
-        let mut changed = false;
-        let mut records = self.records.write().expect("registry lock");
-        for s in &stored {
-            let Some(newest) = s.versions.last() else { continue };
-            let served = loaded.remove(&s.id);
-            match records.get_mut(&s.id) {
-                // Deleted and uploaded again elsewhere: versions started again from 1.
-                Some(r) if newest.version < r.newest.version => {
-                    *r = Record { serving: served, newest: newest.clone() };
-                    changed = true;
-                }
-                Some(r) => {
-                    if let Some(served) = served
-                        && r.serving.as_ref().is_none_or(|cur| cur.meta.version < served.meta.version)
-                    {
-                        r.serving = Some(served);
+        let changed = self.publish(|records, _| {
+            let mut changed = false;
+            for s in &stored {
+                let Some(newest) = s.versions.last() else { continue };
+                let served = loaded.remove(&s.id);
+                match records.get_mut(&s.id) {
+                    // Deleted and uploaded again elsewhere: versions started again from 1.
+                    Some(r) if newest.version < r.newest.version => {
+                        *r = Record { serving: served, newest: newest.clone(), token: self.next_token() };
                         changed = true;
                     }
-                    if newest.version >= r.newest.version && *newest != r.newest {
-                        r.newest = newest.clone();
+                    Some(r) => {
+                        if let Some(served) = served
+                            && r.serving.as_ref().is_none_or(|cur| cur.meta.version < served.meta.version)
+                        {
+                            r.serving = Some(served);
+                            changed = true;
+                        }
+                        if newest.version >= r.newest.version && *newest != r.newest {
+                            r.newest = newest.clone();
+                            changed = true;
+                        }
+                    }
+                    None => {
+                        let token = self.next_token();
+                        records
+                            .insert(s.id.clone(), Record { serving: served, newest: newest.clone(), token });
                         changed = true;
                     }
                 }
-                None => {
-                    records.insert(s.id.clone(), Record { serving: served, newest: newest.clone() });
+            }
+            // Deleted elsewhere: gone from the listing, and untouched here since it was taken.
+            let listed: BTreeSet<&str> = stored.iter().map(|s| s.id.as_str()).collect();
+            for (id, (_, newest)) in &known {
+                if !listed.contains(id.as_str())
+                    && records.get(id).is_some_and(|r| r.newest.version == *newest)
+                {
+                    records.remove(id);
                     changed = true;
                 }
             }
-        }
-        // Deleted elsewhere: gone from the listing, and untouched here since it was taken.
-        let listed: std::collections::BTreeSet<&str> = stored.iter().map(|s| s.id.as_str()).collect();
-        for (id, (_, newest)) in &known {
-            if !listed.contains(id.as_str()) && records.get(id).is_some_and(|r| r.newest.version == *newest) {
-                records.remove(id);
-                changed = true;
-            }
-        }
+            changed
+        });
         Ok(changed)
     }
 
@@ -469,29 +628,21 @@ impl Registry {
     }
 
     /// Model counts by status (for metrics).
-    pub fn counts(&self) -> BTreeMap<&'static str, usize> {
-        let mut out = BTreeMap::from([("pending", 0), ("ready", 0), ("failed", 0)]);
-        for r in self.records.read().expect("registry lock").values() {
-            *out.get_mut(status_of(r)).expect("known status") += 1;
+    pub fn counts(&self) -> BTreeMap<ModelStatus, usize> {
+        let mut out: BTreeMap<ModelStatus, usize> = ModelStatus::ALL.iter().map(|s| (*s, 0)).collect();
+        for r in self.snapshot.load().values() {
+            *out.entry(status_of(r)).or_default() += 1;
         }
         out
     }
 }
 
-fn state_name(s: &StoredState) -> &'static str {
-    match s {
-        StoredState::Pending => "pending",
-        StoredState::Ready => "ready",
-        StoredState::Failed { .. } => "failed",
-    }
-}
-
-fn status_of(r: &Record) -> &'static str {
+fn status_of(r: &Record) -> ModelStatus {
     match (&r.serving, &r.newest.state) {
-        (Some(_), _) => "ready",
+        (Some(_), _) => ModelStatus::Ready,
         // Ready in a shared store, its features not loaded here yet: not servable here.
-        (None, StoredState::Ready) => "pending",
-        (None, s) => state_name(s),
+        (None, StoredState::Ready | StoredState::Pending) => ModelStatus::Pending,
+        (None, StoredState::Failed { .. }) => ModelStatus::Failed,
     }
 }
 
@@ -501,7 +652,7 @@ fn view_of(id: &str, r: &Record) -> ModelView {
     ModelView {
         id: id.to_string(),
         version: shown.version,
-        status: status_of(r).to_string(),
+        status: status_of(r),
         error: match &r.newest.state {
             StoredState::Failed { reason } => Some(reason.clone()),
             _ => None,
@@ -544,7 +695,7 @@ mod tests {
         let (reg, tasks) = open().unwrap();
         assert!(tasks.is_empty());
         let (view, task) = reg.begin_upload("nut", &stl("nut"), None).unwrap();
-        assert_eq!((view.version, view.status.as_str(), view.source_format.as_str()), (1, "pending", "stl"));
+        assert_eq!((view.version, view.status.name(), view.source_format.as_str()), (1, "pending", "stl"));
         assert!(matches!(reg.get_ready("nut"), Err(ServiceError::NotReady { .. })));
         // A second upload while the first is pending conflicts.
         assert!(matches!(reg.begin_upload("nut", &stl("nut"), None), Err(ServiceError::AlreadyExists(_))));
@@ -553,7 +704,7 @@ mod tests {
         assert_eq!(v1.meta.version, 1);
         // Re-upload: version 2 pending while version 1 keeps serving.
         let (view, task) = reg.begin_upload("nut", &stl("tee"), None).unwrap();
-        assert_eq!((view.version, view.pending_version, view.status.as_str()), (1, Some(2), "ready"));
+        assert_eq!((view.version, view.pending_version, view.status.name()), (1, Some(2), "ready"));
         assert_eq!(reg.get_ready("nut").unwrap().meta.version, 1);
         reg.complete(task);
         assert_eq!(reg.get_ready("nut").unwrap().meta.version, 2);
@@ -596,11 +747,13 @@ mod tests {
         assert_eq!(reg.list().len(), 3);
     }
 
-    /// A store on a disk that fills up: writes of sources or of features fail with ENOSPC.
+    /// A store on a disk that fills up (writes of sources or of features fail with ENOSPC), or
+    /// a slow database (every write of a source or features takes `delay`).
     struct FullDisk {
         inner: FsStore,
         sources_fail: std::sync::atomic::AtomicBool,
         features_fail: std::sync::atomic::AtomicBool,
+        delay: std::time::Duration,
     }
 
     fn enospc(what: &str) -> StoreError {
@@ -612,6 +765,7 @@ mod tests {
             self.inner.list()
         }
         fn put_version(&self, meta: &VersionMeta, source: &[u8]) -> Result<(), StoreError> {
+            std::thread::sleep(self.delay);
             if self.sources_fail.load(std::sync::atomic::Ordering::Relaxed) {
                 return Err(enospc("source"));
             }
@@ -621,6 +775,7 @@ mod tests {
             self.inner.update_meta(meta)
         }
         fn put_features(&self, id: &str, version: u64, features: &[u8]) -> Result<(), StoreError> {
+            std::thread::sleep(self.delay);
             if self.features_fail.load(std::sync::atomic::Ordering::Relaxed) {
                 return Err(enospc("features"));
             }
@@ -631,6 +786,12 @@ mod tests {
         }
         fn load_source(&self, meta: &VersionMeta) -> Result<Vec<u8>, StoreError> {
             self.inner.load_source(meta)
+        }
+        fn put_extra(&self, id: &str, version: u64, name: &str, bytes: &[u8]) -> Result<(), StoreError> {
+            self.inner.put_extra(id, version, name, bytes)
+        }
+        fn load_extra(&self, id: &str, version: u64, name: &str) -> Result<Option<Vec<u8>>, StoreError> {
+            self.inner.load_extra(id, version, name)
         }
         fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError> {
             self.inner.set_current(id, version)
@@ -651,6 +812,7 @@ mod tests {
             inner: FsStore::open(dir.path()).unwrap(),
             sources_fail: false.into(),
             features_fail: false.into(),
+            delay: std::time::Duration::ZERO,
         });
         let (reg, _) = Registry::open(store.clone(), limits(), PrepareParams::default()).unwrap();
         let (_, t) = reg.begin_upload("nut", &stl("nut"), None).unwrap();
@@ -670,7 +832,7 @@ mod tests {
         let (_, t) = reg.begin_upload("nut", &stl("tee"), None).unwrap();
         reg.complete(t);
         let v = reg.get("nut").unwrap();
-        assert_eq!((v.status.as_str(), v.version, v.pending_version), ("ready", 1, Some(2)));
+        assert_eq!((v.status.name(), v.version, v.pending_version), ("ready", 1, Some(2)));
         assert!(v.error.unwrap().contains("No space left"));
         assert_eq!(reg.get_ready("nut").unwrap().meta.version, 1);
         // Space again: the next upload goes through.
@@ -699,11 +861,57 @@ mod tests {
         let (reg, tasks) = Registry::open(store(), limits(), PrepareParams::default()).unwrap();
         assert_eq!(tasks.len(), 1, "p is prepared again");
         let q = reg.get("q").unwrap();
-        assert_eq!(q.status, "failed");
+        assert_eq!(q.status, ModelStatus::Failed);
         assert!(q.error.unwrap().contains("checksum"));
         for t in tasks {
             reg.complete(t);
         }
-        assert_eq!(reg.get("p").unwrap().status, "ready");
+        assert_eq!(reg.get("p").unwrap().status, ModelStatus::Ready);
+    }
+
+    #[test]
+    fn reads_do_not_wait_for_a_slow_store() {
+        use std::time::{Duration, Instant};
+        let dir = tempfile::tempdir().unwrap();
+        let delay = Duration::from_secs(2);
+        let store = Arc::new(FullDisk {
+            inner: FsStore::open(dir.path()).unwrap(),
+            sources_fail: false.into(),
+            features_fail: false.into(),
+            delay,
+        });
+        let (reg, _) = Registry::open(store, limits(), PrepareParams::default()).unwrap();
+        let (_, t) = reg.begin_upload("nut", &stl("nut"), None).unwrap();
+        reg.complete(t);
+        let reg = Arc::new(reg);
+        // A re-upload of the nut and a first upload of another model, both writing for 2 s.
+        let writers: Vec<_> = [("nut", "tee"), ("box", "box")]
+            .into_iter()
+            .map(|(id, part)| {
+                let r = Arc::clone(&reg);
+                std::thread::spawn(move || {
+                    let (_, t) = r.begin_upload(id, &stl(part), None).unwrap();
+                    r.complete(t);
+                })
+            })
+            .collect();
+        std::thread::sleep(Duration::from_millis(300));
+        let mut worst = Duration::ZERO;
+        let until = Instant::now() + Duration::from_millis(1500);
+        while Instant::now() < until {
+            let t0 = Instant::now();
+            assert_eq!(reg.get_ready("nut").unwrap().meta.version, 1, "version 1 serves meanwhile");
+            let _ = reg.get("nut").unwrap();
+            let _ = reg.list();
+            worst = worst.max(t0.elapsed());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        // Reads take microseconds; a read queued behind a write would take seconds.
+        assert!(worst < Duration::from_millis(200), "a read took {worst:?} while the store wrote");
+        for w in writers {
+            w.join().unwrap();
+        }
+        assert_eq!(reg.get_ready("nut").unwrap().meta.version, 2);
+        assert_eq!(reg.get("box").unwrap().status, ModelStatus::Ready);
     }
 }

@@ -4,7 +4,14 @@ use bytes::Bytes;
 use nalgebra::Point3;
 
 use super::error::ServiceError;
-use crate::cloud::{PointCloud, ReadOptions, read_bytes};
+use crate::cloud::{NonFinite, PointCloud, ReadOptions, read_bytes_counted};
+
+/// A decoded scene and how many of its points were dropped for a NaN / infinite coordinate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DecodedScene {
+    pub cloud: PointCloud,
+    pub dropped_points: usize,
+}
 
 /// A scene as it arrives.
 #[derive(Debug, Clone)]
@@ -31,9 +38,10 @@ impl SceneInput {
         }
     }
 
-    /// Decodes and validates: non-empty, at most `max_points`, every coordinate finite.
-    pub fn decode(&self, max_points: usize) -> Result<PointCloud, ServiceError> {
-        let cloud = match self {
+    /// Decodes and validates: non-empty, at most `max_points`, and non-finite points dropped
+    /// (counted) or refused by `non_finite`.
+    pub fn decode(&self, max_points: usize, non_finite: NonFinite) -> Result<DecodedScene, ServiceError> {
+        let (cloud, dropped_points) = match self {
             SceneInput::XyzF32(b) => {
                 if b.is_empty() {
                     return Err(ServiceError::InvalidArgument("the scene has no points".into()));
@@ -56,21 +64,29 @@ impl SceneInput {
                 let mut points = Vec::with_capacity(n);
                 for i in 0..n {
                     let p = Point3::new(f(12 * i), f(12 * i + 4), f(12 * i + 8));
-                    if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
+                    if p.x.is_finite() && p.y.is_finite() && p.z.is_finite() {
+                        points.push(p);
+                    } else if non_finite == NonFinite::Reject {
                         return Err(ServiceError::InvalidArgument(format!(
-                            "scene point {i} has a NaN or infinite coordinate"
+                            "scene point {i} has a NaN or infinite coordinate (non_finite=reject)"
                         )));
                     }
-                    points.push(p);
                 }
-                PointCloud::new(points)
+                let dropped = n - points.len();
+                if points.is_empty() {
+                    return Err(ServiceError::InvalidArgument(format!(
+                        "the scene has no finite point ({dropped} NaN / infinite dropped)"
+                    )));
+                }
+                (PointCloud::new(points), dropped)
             }
             SceneInput::File(b) => {
-                let opts = ReadOptions { max_points, ..ReadOptions::default() };
-                read_bytes(b, None, &opts)?.into_cloud()
+                let opts = ReadOptions { max_points, non_finite, ..ReadOptions::default() };
+                let d = read_bytes_counted(b, None, &opts)?;
+                (d.shape.into_cloud(), d.dropped_non_finite)
             }
         };
-        Ok(cloud)
+        Ok(DecodedScene { cloud, dropped_points })
     }
 }
 
@@ -93,21 +109,40 @@ mod tests {
     fn packed_round_trip_and_errors() {
         let pts = vec![Point3::new(0.1f32, -0.2, 0.5), Point3::new(0.0, 0.0, 1.0)];
         let bytes = Bytes::from(pack_xyz_f32(&pts));
-        assert_eq!(SceneInput::XyzF32(bytes.clone()).decode(10).unwrap().points, pts);
-        assert!(matches!(SceneInput::XyzF32(bytes.clone()).decode(1), Err(ServiceError::TooLarge { .. })));
-        assert!(matches!(
-            SceneInput::XyzF32(bytes.slice(..23)).decode(10),
-            Err(ServiceError::InvalidArgument(_))
-        ));
-        assert!(matches!(SceneInput::XyzF32(Bytes::new()).decode(10), Err(ServiceError::InvalidArgument(_))));
-        let nan = Bytes::from(pack_xyz_f32(&[Point3::new(f32::NAN, 0.0, 1.0)]));
-        let e = SceneInput::XyzF32(nan).decode(10).unwrap_err();
-        assert!(e.to_string().contains("point 0"), "{e}");
+        let decode = |b: &Bytes, max: usize| SceneInput::XyzF32(b.clone()).decode(max, NonFinite::Reject);
+        assert_eq!(decode(&bytes, 10).unwrap().cloud.points, pts);
+        assert!(matches!(decode(&bytes, 1), Err(ServiceError::TooLarge { .. })));
+        assert!(matches!(decode(&bytes.slice(..23), 10), Err(ServiceError::InvalidArgument(_))));
+        assert!(matches!(decode(&Bytes::new(), 10), Err(ServiceError::InvalidArgument(_))));
         let file = SceneInput::File(Bytes::from_static(b"0 0 1\n0 1 1\n"));
-        assert_eq!(file.decode(10).unwrap().len(), 2);
+        assert_eq!(file.decode(10, NonFinite::Reject).unwrap().cloud.len(), 2);
         assert!(matches!(
-            SceneInput::File(Bytes::from_static(b"0 0 1\n0 1\n")).decode(10),
+            SceneInput::File(Bytes::from_static(b"0 0 1\n0 1\n")).decode(10, NonFinite::Drop),
             Err(ServiceError::InvalidArgument(_))
         ));
+    }
+
+    #[test]
+    fn non_finite_points_are_dropped_and_counted_or_refused() {
+        let nan = Bytes::from(pack_xyz_f32(&[
+            Point3::new(f32::NAN, 0.0, 1.0),
+            Point3::new(0.0, 0.0, 1.0),
+            Point3::new(0.0, f32::INFINITY, 1.0),
+        ]));
+        let e = SceneInput::XyzF32(nan.clone()).decode(10, NonFinite::Reject).unwrap_err();
+        assert!(e.to_string().contains("point 0"), "{e}");
+        let d = SceneInput::XyzF32(nan).decode(10, NonFinite::Drop).unwrap();
+        assert_eq!((d.cloud.len(), d.dropped_points), (1, 2));
+        // The same in a file (an organised PCD-like text cloud).
+        let text = Bytes::from_static(b"0 0 1\nnan nan nan\n0 1 1\nnan nan nan\n");
+        let d = SceneInput::File(text.clone()).decode(10, NonFinite::Drop).unwrap();
+        assert_eq!((d.cloud.len(), d.dropped_points), (2, 2));
+        assert!(matches!(
+            SceneInput::File(text).decode(10, NonFinite::Reject),
+            Err(ServiceError::InvalidArgument(m)) if m.contains("non_finite=drop")
+        ));
+        // Nothing finite at all is an error, not an empty scene.
+        let all_nan = Bytes::from(pack_xyz_f32(&[Point3::new(f32::NAN, 0.0, 1.0)]));
+        assert!(SceneInput::XyzF32(all_nan).decode(10, NonFinite::Drop).is_err());
     }
 }

@@ -13,20 +13,21 @@ use std::time::Duration;
 
 use tokio::net::TcpListener;
 use tokio::sync::watch;
-use tokio_stream::wrappers::TcpListenerStream;
 use tonic_health::ServingStatus;
 
 use super::config::ServeConfig;
 use super::dispatcher::{DispatchConfig, Dispatcher, Health, publish_model_counts};
+use super::executor::Executor;
 use super::grpc::{CallBoundary, GrpcApi};
-use super::http::{HttpState, router};
+use super::http::{HttpLimits, HttpState, router};
+use super::info::{NetworkInfo, ServerInfo};
+use super::listener::{ConnLimits, grpc_incoming, serve_http};
 use super::metrics;
 use super::pg_store::{self, PgStore};
 use super::proto::registration_service_server::RegistrationServiceServer;
 use super::registry::{PrepareTask, Registry};
-use super::scheduler::Scheduler;
 use super::store::{FsStore, ModelStore};
-use super::tls::TlsListener;
+use crate::learned::ModelBranch;
 use crate::model::PrepareParams;
 use crate::pipeline::{Pipeline, RegisterOptions};
 
@@ -89,6 +90,7 @@ pub async fn serve(
     let registry = Arc::new(registry);
     tracing::info!(models = registry.list().len(), resumed = tasks.len(), store = %store_name(&cfg), "registry loaded");
     publish_model_counts(&registry);
+    let (pipeline, info) = load_networks(&cfg, &registry);
     let watch_stop = Arc::new(AtomicBool::new(false));
     if let Some(url) = cfg.store.as_deref() {
         let r = Arc::clone(&registry);
@@ -101,37 +103,14 @@ pub async fn serve(
                 Ok(false) => {}
                 Err(e) => tracing::warn!("following the shared store: {e}"),
             },
-        );
+        )
+        .map_err(|e| anyhow::anyhow!("following the shared store: {e}"))?;
     }
-    let focus_dir = cfg.models_dir.join("focus");
-    let focus_net = match crate::learned::FocusNetwork::load(&focus_dir, cfg.workers(), 1) {
-        Ok(net) => {
-            let net = Arc::new(net);
-            tracing::info!(network = %net.id, dir = %focus_dir.display(), "learned focusing loaded");
-            registry.set_focus_network(Arc::clone(&net));
-            Some(net)
-        }
-        Err(e) => {
-            tracing::warn!(error = %e, "learned focusing unavailable; serving geometric focusing only");
-            None
-        }
-    };
-    let match_dir = cfg.models_dir.join("match");
-    let match_net = match crate::learned::MatchNetwork::load(&match_dir, cfg.workers(), 1) {
-        Ok(net) => {
-            let net = Arc::new(net);
-            tracing::info!(network = %net.id, dir = %match_dir.display(), "learned matching loaded");
-            registry.set_match_network(Arc::clone(&net));
-            Some(net)
-        }
-        Err(e) => {
-            tracing::warn!(error = %e, "learned matching unavailable; serving geometric matching only");
-            None
-        }
-    };
-    let pipeline = Pipeline::with_networks(focus_net, match_net);
-    let learned_loaded = pipeline.learned_focuser.is_some();
-    let learned_matching = pipeline.learned_matcher.is_some();
+    {
+        // The served models' network features: read back, or computed where missing.
+        let r = Arc::clone(&registry);
+        tokio::task::spawn_blocking(move || r.restore_branches());
+    }
     for task in tasks {
         let r = Arc::clone(&registry);
         tokio::task::spawn_blocking(move || {
@@ -139,16 +118,17 @@ pub async fn serve(
             publish_model_counts(&r);
         });
     }
-    let scheduler = Arc::new(Scheduler::start(Arc::new(pipeline), cfg.scheduler()));
+    let executor = Arc::new(Executor::start(cfg.executor()));
     let dispatcher = Arc::new(Dispatcher::new(
         registry,
-        Arc::clone(&scheduler),
+        Arc::new(pipeline),
+        Arc::clone(&executor),
         DispatchConfig {
             max_concurrent_requests: cfg.max_concurrent_requests,
             default_timeout: cfg.default_timeout(),
+            max_scene_points: cfg.max_scene_points,
             defaults: RegisterOptions::default(),
-            learned: learned_loaded,
-            learned_matching,
+            info,
         },
     ));
 
@@ -183,10 +163,18 @@ pub async fn serve(
     let stopped = |mut rx: watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|s| *s).await;
     };
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(super::proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    // Reflection in both versions: v1, and v1alpha, which grpcio-reflection, grpcurl's
+    // older releases and many tools still call.
+    // Each lists the other version too (its own it adds by itself).
+    let reflection_builder = |other: &'static [u8]| {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(super::proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(other)
+    };
+    let reflection = reflection_builder(tonic_reflection::pb::v1alpha::FILE_DESCRIPTOR_SET).build_v1()?;
+    let reflection_v1alpha =
+        reflection_builder(tonic_reflection::pb::v1::FILE_DESCRIPTOR_SET).build_v1alpha()?;
     let api = RegistrationServiceServer::new(GrpcApi {
         dispatcher: Arc::clone(&dispatcher),
         max_request_bytes: cfg.max_request_bytes,
@@ -201,18 +189,24 @@ pub async fn serve(
     let grpc = grpc_builder
         .add_service(health_service)
         .add_service(reflection)
-        .add_service(CallBoundary::new(api, Arc::clone(&keys)))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(grpc_listener), stopped(stop_rx.clone()));
+        .add_service(reflection_v1alpha)
+        .add_service(CallBoundary::new(api, Arc::clone(&keys), cfg.default_timeout()))
+        .serve_with_incoming_shutdown(
+            grpc_incoming(grpc_listener, cfg.max_connections),
+            stopped(stop_rx.clone()),
+        );
     let app = router(HttpState {
         dispatcher: Arc::clone(&dispatcher),
-        max_request_bytes: cfg.max_request_bytes,
+        limits: HttpLimits {
+            max_request_bytes: cfg.max_request_bytes,
+            max_upload_bytes: cfg.max_upload_bytes,
+            read_timeout: cfg.read_timeout(),
+        },
         keys: Arc::clone(&keys),
     });
     let grpc_task = tokio::spawn(grpc);
-    let http_task = match http_tls {
-        None => spawn_http(http_listener, app, stopped(stop_rx.clone())),
-        Some(t) => spawn_http(TlsListener::new(http_listener, t)?, app, stopped(stop_rx.clone())),
-    };
+    let limits = ConnLimits { max_connections: cfg.max_connections, read_timeout: cfg.read_timeout() };
+    let http_task = tokio::spawn(serve_http(http_listener, http_tls, app, limits, stopped(stop_rx.clone())));
     on_bound(bound);
     tracing::info!(http = %bound.http, grpc = %bound.grpc, workers = cfg.workers(), "listening");
 
@@ -245,11 +239,90 @@ pub async fn serve(
     health_task.abort();
     watch_stop.store(true, Ordering::Relaxed);
     drop(dispatcher);
-    if let Ok(s) = Arc::try_unwrap(scheduler) {
-        tokio::task::spawn_blocking(move || s.shutdown()).await?;
+    if let Ok(e) = Arc::try_unwrap(executor) {
+        tokio::task::spawn_blocking(move || e.shutdown()).await?;
     }
     tracing::info!("stopped");
     Ok(())
+}
+
+/// Loads the shipped networks the served methods can use (what `auto` may resolve to; the
+/// research-only matching network is not loaded by the service), attaches their model
+/// branches to the registry, and says what loaded and why not.
+fn load_networks(cfg: &ServeConfig, registry: &Registry) -> (Pipeline, ServerInfo) {
+    let wanted = crate::pipeline::method::Method::PRODUCT.iter().filter_map(|m| m.stages()).fold(
+        crate::pipeline::Loaded::default(),
+        |acc, s| crate::pipeline::Loaded {
+            focus: acc.focus || s.focus.uses_network(),
+            matching: acc.matching || s.matching.uses_network(),
+        },
+    );
+    let models_dir = cfg.models_dir();
+    let mut nets = Vec::new();
+    let mut branches: Vec<Arc<dyn ModelBranch>> = Vec::new();
+    let focus_net = load_network(
+        "focusing",
+        &models_dir.join("focus"),
+        wanted.focus,
+        |d| crate::learned::FocusNetwork::load(d, cfg.workers(), 1),
+        (&mut nets, &mut branches),
+    );
+    let match_net = load_network(
+        "matching",
+        &models_dir.join("match"),
+        wanted.matching,
+        |d| crate::learned::MatchNetwork::load(d, cfg.workers(), 1),
+        (&mut nets, &mut branches),
+    );
+    let ort = match crate::learned::runtime::library_status() {
+        Ok(path) => path.display().to_string(),
+        Err(e) => format!("not loaded: {e}"),
+    };
+    registry.set_branches(branches);
+    let info = ServerInfo::new(nets, ort);
+    tracing::info!(auto = %info.auto_method, onnx_runtime = %info.onnx_runtime, "methods resolved");
+    (Pipeline::with_networks(focus_net, match_net), info)
+}
+
+/// Loads one shipped network when a served method needs it, recording what happened in `nets`
+/// and its model branch in `branches`.
+fn load_network<N: ModelBranch + 'static>(
+    name: &str,
+    dir: &std::path::Path,
+    wanted: bool,
+    load: impl FnOnce(&std::path::Path) -> Result<N, crate::learned::LearnedError>,
+    (nets, branches): (&mut Vec<NetworkInfo>, &mut Vec<Arc<dyn ModelBranch>>),
+) -> Option<Arc<N>> {
+    let mut info = NetworkInfo {
+        name: name.into(),
+        loaded: false,
+        id: None,
+        dir: dir.display().to_string(),
+        error: None,
+    };
+    let net = if !wanted {
+        info.error =
+            Some("not needed: no served method uses it (focusreg bench runs the research ones)".into());
+        None
+    } else {
+        match load(dir) {
+            Ok(net) => {
+                let net = Arc::new(net);
+                tracing::info!(network = %net.network_id(), dir = %dir.display(), "learned {name} loaded");
+                info.loaded = true;
+                info.id = Some(net.network_id().to_string());
+                branches.push(Arc::clone(&net) as Arc<dyn ModelBranch>);
+                Some(net)
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "learned {name} unavailable; auto runs without it");
+                info.error = Some(e.to_string());
+                None
+            }
+        }
+    };
+    nets.push(info);
+    net
 }
 
 /// The store `cfg` names (PostgreSQL, or the data directory) and the registry over it.
@@ -276,18 +349,6 @@ fn store_name(cfg: &ServeConfig) -> String {
         },
         None => cfg.data_dir.display().to_string(),
     }
-}
-
-/// Serves the router on a plain or TLS listener until `shutdown`.
-fn spawn_http<L>(
-    listener: L,
-    app: axum::Router,
-    shutdown: impl Future<Output = ()> + Send + 'static,
-) -> tokio::task::JoinHandle<std::io::Result<()>>
-where
-    L: axum::serve::Listener<Addr = SocketAddr>,
-{
-    tokio::spawn(async move { axum::serve(listener, app).with_graceful_shutdown(shutdown).await })
 }
 
 /// Resolves on the given channel, or on SIGTERM / Ctrl-C. The signal handlers are installed

@@ -8,6 +8,7 @@
 //! <version>/source     the uploaded file, as received
 //! <version>/meta.json  VersionMeta (state pending / ready / failed, sizes, checksum of source)
 //! <version>/features   the prepared model (model::store container, checksummed)
+//! <version>/net-<id>   a network's model-branch features of it (learned::feature_cache)
 //! ```
 //!
 //! Every file is written to a temporary name, fsynced and renamed, and the directory fsynced,
@@ -82,6 +83,10 @@ pub trait ModelStore: Send + Sync + 'static {
     fn load_features(&self, id: &str, version: u64) -> Result<Option<Vec<u8>>, StoreError>;
     /// The source of a version, verified against its checksum.
     fn load_source(&self, meta: &VersionMeta) -> Result<Vec<u8>, StoreError>;
+    /// Stores what a network computed from a version (`name` is the network's id).
+    fn put_extra(&self, id: &str, version: u64, name: &str, bytes: &[u8]) -> Result<(), StoreError>;
+    /// What [`Self::put_extra`] stored, `None` when nothing was.
+    fn load_extra(&self, id: &str, version: u64, name: &str) -> Result<Option<Vec<u8>>, StoreError>;
     fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError>;
     fn remove_version(&self, id: &str, version: u64) -> Result<(), StoreError>;
     fn delete_model(&self, id: &str) -> Result<(), StoreError>;
@@ -227,12 +232,15 @@ impl ModelStore for FsStore {
     }
 
     fn load_features(&self, id: &str, version: u64) -> Result<Option<Vec<u8>>, StoreError> {
-        let path = self.version_dir(id, version).join("features");
-        match std::fs::read(&path) {
-            Ok(b) => Ok(Some(b)),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-            Err(e) => Err(StoreError::Io { path: path.display().to_string(), source: e }),
-        }
+        read_optional(&self.version_dir(id, version).join("features"))
+    }
+
+    fn put_extra(&self, id: &str, version: u64, name: &str, bytes: &[u8]) -> Result<(), StoreError> {
+        write_atomic(&self.version_dir(id, version).join(extra_file(name)?), bytes)
+    }
+
+    fn load_extra(&self, id: &str, version: u64, name: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        read_optional(&self.version_dir(id, version).join(extra_file(name)?))
     }
 
     fn load_source(&self, meta: &VersionMeta) -> Result<Vec<u8>, StoreError> {
@@ -252,6 +260,26 @@ impl ModelStore for FsStore {
     fn delete_model(&self, id: &str) -> Result<(), StoreError> {
         self.discard(&self.model_dir(id))
     }
+}
+
+/// A file's bytes, `None` when it does not exist.
+fn read_optional(path: &Path) -> Result<Option<Vec<u8>>, StoreError> {
+    match std::fs::read(path) {
+        Ok(b) => Ok(Some(b)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(StoreError::Io { path: path.display().to_string(), source: e }),
+    }
+}
+
+/// The file name of an extra: `net-<name>`, the name checked to be a plain file name.
+fn extra_file(name: &str) -> Result<String, StoreError> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if !ok {
+        return Err(StoreError::Corrupt { path: name.to_string(), message: "not a valid extra name".into() });
+    }
+    Ok(format!("net-{name}"))
 }
 
 impl FsStore {
@@ -316,26 +344,9 @@ fn sweep_temp_files(dir: &Path, depth: usize) {
     }
 }
 
-/// Now as RFC 3339 UTC with second precision.
+/// Now as RFC 3339 UTC with second precision (`2026-12-21T16:00:00Z`).
 pub fn now_rfc3339() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    rfc3339(secs)
-}
-
-/// Seconds since the Unix epoch as `YYYY-MM-DDTHH:MM:SSZ` (Howard Hinnant's civil-from-days).
-pub fn rfc3339(secs: u64) -> String {
-    let days = (secs / 86_400) as i64;
-    let rem = secs % 86_400;
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z", rem / 3600, rem % 3600 / 60, rem % 60)
+    humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string()
 }
 
 #[cfg(test)]
@@ -436,9 +447,20 @@ mod tests {
     }
 
     #[test]
-    fn rfc3339_of_known_instants() {
-        assert_eq!(rfc3339(0), "1970-01-01T00:00:00Z");
-        assert_eq!(rfc3339(951_782_400), "2000-02-29T00:00:00Z");
-        assert_eq!(rfc3339(1_796_990_400), "2026-12-11T12:00:00Z");
+    fn extras_are_stored_beside_the_version_under_checked_names() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = FsStore::open(dir.path()).unwrap();
+        let m = meta("p", 1, b"abc");
+        store.put_version(&m, b"abc").unwrap();
+        assert_eq!(store.load_extra("p", 1, "focusnet-0a1b2c3d").unwrap(), None);
+        store.put_extra("p", 1, "focusnet-0a1b2c3d", b"branch").unwrap();
+        assert_eq!(store.load_extra("p", 1, "focusnet-0a1b2c3d").unwrap().unwrap(), b"branch");
+        assert!(dir.path().join("models/p/1/net-focusnet-0a1b2c3d").is_file());
+        for bad in ["", "../x", "a/b", "x.y"] {
+            assert!(store.put_extra("p", 1, bad, b"x").is_err(), "{bad:?}");
+        }
+        // The timestamp format of the metadata.
+        let t = now_rfc3339();
+        assert!(t.len() == 20 && t.ends_with('Z') && t.as_bytes()[10] == b'T', "{t}");
     }
 }

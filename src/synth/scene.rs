@@ -143,6 +143,17 @@ pub fn quick_scene(model: &Mesh, n: usize, seed: u64) -> SimScene {
     simulate(model, n, seed, &setup, &SceneParams::default())
 }
 
+/// The service's warm-up scene: two copies of `model` at 320x240, a quarter of the pixels of
+/// [`quick_scene`], so that a start-up registration through every stage takes a fraction of
+/// a second. Deterministic.
+pub fn warm_up_scene(model: &Mesh) -> Vec<nalgebra::Point3<f32>> {
+    let (lo, hi) = crate::geometry::sampling::bounds(&model.vertices);
+    let e = (hi - lo).cast::<f64>();
+    let bin = BinSpec { inner: super::bin::bin_for([e.x, e.y, e.z], 2), wall: 0.008 };
+    let setup = Setup::new(bin, (320, 240), 40.0, 0.64);
+    simulate(model, 2, 1, &setup, &SceneParams::default()).scan.points
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -4,7 +4,10 @@
 // the page showed; exits non-zero (with the reason on stderr) when anything is missing.
 //
 //   node viewer.mjs --url http://127.0.0.1:8080 --model nut --scene scene.ply \
-//        [--upload-file nut.stl --upload-id nut-ui] --canvas-png view.png [--page-png page.png]
+//        [--upload-file nut.stl --upload-id nut-ui] [--api-key KEY] --canvas-png view.png [--page-png page.png]
+//
+// With --api-key the server is expected to have access control on: the page must first ask for
+// a key (on the 401 of its first call), then work with the key entered.
 //
 // Used by tests/viewer_browser.rs and to take the README screenshot.
 
@@ -64,6 +67,18 @@ try {
 
   await page.goto(`${args.url}/ui`);
   const row = (id, status) => `#models tbody tr[data-id="${id}"]${status ? `[data-status="${status}"]` : ''}`;
+  let askedForKey = false;
+  if (args['api-key']) {
+    // The page's first call is refused; it shows the key field and says why.
+    await page.waitForSelector('#key-section:not([hidden])');
+    const why = await page.textContent('#status');
+    if (!/API key/.test(why)) fail(`the page did not ask for a key: ${why}`);
+    askedForKey = true;
+    // The refusals up to here were expected.
+    errors.length = 0;
+    await page.fill('#api-key', args['api-key']);
+    await page.click('#use-key');
+  }
   await page.waitForSelector(row(args.model, 'ready'));
 
   // A CAD upload through the page's form, prepared by the server, listed as ready.
@@ -110,7 +125,8 @@ try {
   await page.locator('#view canvas').screenshot({ path: args['canvas-png'] });
   if (args['page-png']) await page.screenshot({ path: args['page-png'] });
 
-  console.log(JSON.stringify({ status, instances, timing, pick, pose, poseExtra, webgl, errors }));
+  const keyInStorage = await page.evaluate(() => sessionStorage.getItem('focusreg-api-key') !== null);
+  console.log(JSON.stringify({ status, instances, timing, pick, pose, poseExtra, webgl, errors, askedForKey, keyInStorage }));
 } catch (e) {
   console.error(`viewer test failed: ${e.stack ?? e}${errors.length ? `\n${errors.join('\n')}` : ''}`);
   process.exitCode = 1;

@@ -56,7 +56,13 @@ impl Server {
     /// [`Server::start`] with environment variables set for the server (after the test
     /// environment's own `FOCUSREG_*` variables were removed).
     pub fn start_with_env(data_dir: &Path, extra: &[&str], env: &[(&str, &str)]) -> Server {
+        Server::start_in(Path::new(env!("CARGO_MANIFEST_DIR")), data_dir, extra, env)
+    }
+
+    /// [`Server::start_with_env`] with `cwd` as the working directory.
+    pub fn start_in(cwd: &Path, data_dir: &Path, extra: &[&str], env: &[(&str, &str)]) -> Server {
         let mut cmd = Command::new(BIN);
+        cmd.current_dir(cwd);
         cmd.args(["serve", "--http-addr", "127.0.0.1:0", "--grpc-addr", "127.0.0.1:0", "--data-dir"])
             .arg(data_dir)
             .args(extra)

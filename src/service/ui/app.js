@@ -35,17 +35,49 @@ window.__viewer = { frames: 0, drawn: false, webgl: null };
 // HTTP
 // ------------------------------------------------------------------------------------------
 
+// The API key of a server with access control: asked for when the server answers 401, kept
+// for this tab only (sessionStorage), sent as `Authorization: Bearer <key>`.
+const KEY_STORE = 'focusreg-api-key';
+
+function apiKey() {
+  return sessionStorage.getItem(KEY_STORE) ?? '';
+}
+
+function askForKey(why) {
+  $('key-section').hidden = false;
+  $('api-key').focus();
+  setStatus(why, true);
+}
+
 async function api(method, path, body) {
-  const r = await fetch(path, { method, body, headers: body ? { 'content-type': 'application/octet-stream' } : {} });
+  const headers = body ? { 'content-type': 'application/octet-stream' } : {};
+  if (apiKey()) headers.authorization = `Bearer ${apiKey()}`;
+  const r = await fetch(path, { method, body, headers });
   if (!r.ok) {
     let msg = `HTTP ${r.status}`;
     try {
       const j = await r.json();
       msg = `${j.kind}: ${j.error}`;
     } catch { /* not a JSON error body */ }
+    if (r.status === 401) askForKey(`this server needs an API key (${msg})`);
     throw new Error(msg);
   }
   return r;
+}
+
+function useKey() {
+  sessionStorage.setItem(KEY_STORE, $('api-key').value.trim());
+  $('api-key').value = '';
+  $('key-state').textContent = apiKey() ? 'key set for this tab' : 'no key';
+  return loadModels().then(() => setStatus('models loaded'));
+}
+
+/// Packed little-endian float32 xyz from base64 (the scene of `include=scene`).
+function xyzFromBase64(b64) {
+  const bin = atob(b64);
+  const bytes = new Uint8Array(bin.length);
+  for (let i = 0; i < bin.length; i++) bytes[i] = bin.charCodeAt(i);
+  return new Float32Array(bytes.buffer);
 }
 
 function setStatus(text, isError = false) {
@@ -257,15 +289,18 @@ async function register() {
   if (!state.model) return setStatus('select a ready model first', true);
   if (!file) return setStatus('choose a scene file first', true);
   const id = state.model.id;
-  const q = new URLSearchParams({ max_instances: $('max-instances').value, min_confidence: $('min-confidence').value });
+  const q = new URLSearchParams({
+    max_instances: $('max-instances').value,
+    min_confidence: $('min-confidence').value,
+    include: 'scene',
+  });
   setStatus(`registering ${file.name} against ${id} …`);
   $('register').disabled = true;
   try {
+    // One call: the registration and the scene as the server decoded it.
     const body = await file.arrayBuffer();
-    const [sceneXyz, result] = await Promise.all([
-      api('POST', '/v1/scenes/decode', body).then((r) => r.arrayBuffer()).then((b) => new Float32Array(b)),
-      api('POST', `/v1/models/${encodeURIComponent(id)}/register?${q}`, body).then((r) => r.json()),
-    ]);
+    const result = await (await api('POST', `/v1/models/${encodeURIComponent(id)}/register?${q}`, body)).json();
+    const sceneXyz = xyzFromBase64(result.scene.xyz_f32_base64);
     const modelXyz = await modelPoints(id, result.model_version);
     // The served version's sizes (the listed view may predate its preparation).
     const view = await (await api('GET', `/v1/models/${encodeURIComponent(id)}`)).json();
@@ -275,7 +310,7 @@ async function register() {
     showResult(result, sceneXyz.length / 3);
     render();
     window.__viewer.drawn = true;
-    setStatus(`${result.instances.length} instances of ${id} v${result.model_version} in ${result.timing_ms.total.toFixed(0)} ms`);
+    setStatus(`${result.instances.length} instances of ${id} v${result.model_version} (${result.method}) in ${result.timing_ms.total.toFixed(0)} ms`);
   } finally {
     $('register').disabled = false;
   }
@@ -333,4 +368,7 @@ const guard = (f) => () => f().catch((e) => setStatus(e.message, true));
 $('refresh-models').addEventListener('click', guard(loadModels));
 $('upload').addEventListener('click', guard(uploadModel));
 $('register').addEventListener('click', guard(register));
+$('use-key').addEventListener('click', guard(useKey));
+$('key-state').textContent = apiKey() ? 'key set for this tab' : 'no key';
+if (apiKey()) $('key-section').hidden = false;
 guard(loadModels)();

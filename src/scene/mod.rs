@@ -1,19 +1,25 @@
-//! Scene preparation, once per request: the scan resampled at the model's voxel size with
+//! The prepared scene, once per request: the scan resampled at the model's voxel size with
 //! normals, support planes removed, a coarser copy at the pair-feature step, and the range
-//! image used by verification.
+//! image used by verification. Every stage above (focusing, matching, the learned stages,
+//! verification) reads a [`SceneData`]; none of them changes it.
+
+pub mod background;
+pub mod error;
+pub mod range_image;
 
 use std::sync::Arc;
 
 use nalgebra::{Point3, Vector3};
 
-use super::background::{Plane, PlaneRemoval, remove_support_planes};
-use super::error::PipelineError;
+use self::background::{Plane, PlaneRemoval, remove_support_planes};
+pub use self::error::SceneError;
+use self::range_image::RangeImage;
 use crate::cloud::PointCloud;
+use crate::deadline::Deadline;
 use crate::geometry::KdIndex;
 use crate::geometry::normals::{NormalParams, estimate_normals};
 use crate::geometry::voxel::{voxel_downsample, voxel_grid_indexed};
 use crate::model::PreparedModel;
-use crate::pose::range_image::RangeImage;
 
 /// Oriented points with a spatial index.
 pub struct OrientedCloud {
@@ -86,7 +92,7 @@ pub const MAX_EXTENT_IN_DIAMETERS: f64 = 100.0;
 
 /// Refuses scenes whose size is implausible in metres for this model (a millimetre file gives
 /// a scene 1000 times too large, which would otherwise run for long and find nothing).
-fn check_scale(scan: &PointCloud, diameter: f64) -> Result<(), PipelineError> {
+fn check_scale(scan: &PointCloud, diameter: f64) -> Result<(), SceneError> {
     let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     for p in &scan.points {
         for k in 0..3 {
@@ -97,33 +103,36 @@ fn check_scale(scan: &PointCloud, diameter: f64) -> Result<(), PipelineError> {
     let extent = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt();
     let ratio = extent / diameter.max(f64::MIN_POSITIVE);
     if extent > MAX_PLAUSIBLE_EXTENT_M && ratio > MAX_EXTENT_IN_DIAMETERS {
-        return Err(PipelineError::ImplausibleScale { extent, diameter, ratio });
+        return Err(SceneError::ImplausibleScale { extent, diameter, ratio });
     }
     Ok(())
 }
 
-/// Prepares a scan (camera frame, camera at the origin looking along +z) for one model.
+/// Prepares a scan (camera frame, camera at the origin looking along +z) for one model,
+/// giving up between its steps once `deadline` has passed.
 pub fn prepare_scene(
     scan: &PointCloud,
     model: &PreparedModel,
     remove_planes: bool,
-) -> Result<SceneData, PipelineError> {
+    deadline: Deadline,
+) -> Result<SceneData, SceneError> {
     if scan.is_empty() {
-        return Err(PipelineError::EmptyScene);
+        return Err(SceneError::EmptyScene);
     }
     if let Some(i) = scan.points.iter().position(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
     {
-        return Err(PipelineError::NonFinitePoint { index: i });
+        return Err(SceneError::NonFinitePoint { index: i });
     }
     if !scan.points.iter().any(|p| p.z > 0.0) {
-        return Err(PipelineError::NothingInFront);
+        return Err(SceneError::NothingInFront);
     }
     check_scale(scan, model.diameter)?;
     let voxel = model.voxel as f32;
     let grid = voxel_grid_indexed(&scan.points, voxel as f64);
     if grid.points.len() < MIN_POINTS {
-        return Err(PipelineError::TooFewPoints { got: grid.points.len(), min: MIN_POINTS });
+        return Err(SceneError::TooFewPoints { got: grid.points.len(), min: MIN_POINTS });
     }
+    deadline.check()?;
     let index = KdIndex::new(&grid.points);
     let normals = estimate_normals(
         &grid.points,
@@ -133,13 +142,16 @@ pub fn prepare_scene(
         Point3::origin(),
     )
     .normals;
+    deadline.check()?;
     let (keep, planes) = if remove_planes {
         remove_support_planes(&grid.points, &normals, &PlaneRemoval::for_model(voxel, model.diameter as f32))
     } else {
         (vec![true; grid.points.len()], Vec::new())
     };
-    // A scan point is background exactly when its voxel was removed with a plane.
-    let range = RangeImage::from_points(&scan.points, |i| !keep[grid.cell_of[i] as usize]);
+    deadline.check()?;
+    // A scan point is background exactly when its voxel was removed with a plane. Returns
+    // within a quarter voxel of each other are one surface sample, however many times sent.
+    let range = RangeImage::from_points(&scan.points, 0.25 * voxel, |i| !keep[grid.cell_of[i] as usize]);
     let kept: Vec<usize> = (0..grid.points.len()).filter(|&i| keep[i]).collect();
     let fine_points: Vec<Point3<f32>> = kept.iter().map(|&i| grid.points[i]).collect();
     let fine_normals: Vec<Vector3<f32>> = kept.iter().map(|&i| normals[i]).collect();

@@ -29,9 +29,10 @@ pub struct RangeImage {
 
 impl RangeImage {
     /// Builds the image from scan points (those with z <= 0 are behind the camera and skipped);
-    /// `background(i)` tells whether point `i` belongs to the background.
-    pub fn from_points(points: &[Point3<f32>], background: impl Fn(usize) -> bool) -> Self {
-        let pitch = estimate_pitch(points);
+    /// `background(i)` tells whether point `i` belongs to the background. Returns closer than
+    /// `min_spacing` (metres) to each other are one sample: see [`estimate_pitch`].
+    pub fn from_points(points: &[Point3<f32>], min_spacing: f32, background: impl Fn(usize) -> bool) -> Self {
+        let pitch = estimate_pitch(points, min_spacing);
         let mut cells: FxHashMap<(i32, i32), Return> = FxHashMap::default();
         cells.reserve(points.len());
         for (i, p) in points.iter().enumerate() {
@@ -90,21 +91,32 @@ fn cell_of(p: &Point3<f32>, pitch: f64) -> Option<(i32, i32)> {
     (u.abs() < 1e9 && v.abs() < 1e9).then(|| (u.floor() as i32, v.floor() as i32))
 }
 
-/// Median angular distance between a point and its nearest neighbour in normalised image
-/// coordinates: the pixel pitch for a scan taken as an image.
-pub fn estimate_pitch(points: &[Point3<f32>]) -> f64 {
+/// Neighbours looked at per sampled point: a point repeated up to this many times still finds
+/// a neighbour that is not one of its own copies.
+const PITCH_NEIGHBOURS: usize = 8;
+
+/// The pixel pitch of a scan taken as an image: the median angular distance (in normalised
+/// image coordinates) from a point to its nearest neighbour that is at least `min_spacing`
+/// metres away at the point's depth. Returns closer than that are the same surface sample sent
+/// twice (a client that repeats or jitters points, or merges two captures): counting them made
+/// the pitch collapse toward zero, every cell of the image a hole, and every pose unverifiable.
+/// A real scanner's pixels are wider than `min_spacing` (a quarter of the model voxel), so the
+/// estimate of an ordinary scan is its pixel pitch exactly.
+pub fn estimate_pitch(points: &[Point3<f32>], min_spacing: f32) -> f64 {
     let proj: Vec<Point3<f32>> =
         points.iter().filter(|p| p.z > 0.0).map(|p| Point3::new(p.x / p.z, p.y / p.z, 0.0)).collect();
+    let depth: Vec<f32> = points.iter().filter(|p| p.z > 0.0).map(|p| p.z).collect();
     if proj.len() < 2 {
         return 1e-3;
     }
     let index = KdIndex::new(&proj);
     let step = (proj.len() / 2000).max(1);
-    let mut d: Vec<f32> = proj
-        .iter()
+    let mut d: Vec<f32> = (0..proj.len())
         .step_by(step)
-        .filter_map(|q| index.knn(q, 2).get(1).map(|n| n.distance))
-        .filter(|&x| x > 0.0)
+        .filter_map(|i| {
+            let floor = (min_spacing / depth[i]).max(0.0);
+            index.knn(&proj[i], PITCH_NEIGHBOURS + 1).iter().map(|n| n.distance).find(|&x| x > floor)
+        })
         .collect();
     if d.is_empty() {
         return 1e-3;
@@ -132,7 +144,7 @@ mod tests {
     #[test]
     fn recovers_pitch_and_depth() {
         let pts = plane_scan(600.0, 0.5, 80, 60);
-        let img = RangeImage::from_points(&pts, |_| false);
+        let img = RangeImage::from_points(&pts, 1e-4, |_| false);
         assert!((img.pitch - 1.0 / 600.0).abs() < 1e-6, "{}", img.pitch);
         assert!(img.len() >= 80 * 60 * 9 / 10);
         // A point in front of the plane on some ray sees the plane's depth.
@@ -141,5 +153,28 @@ mod tests {
         // Outside the scan: nothing.
         assert!(img.depth_at(&Point3::new(1.0, 0.0, 0.3)).is_none());
         assert!(img.depth_at(&Point3::new(0.0, 0.0, -1.0)).is_none());
+    }
+
+    #[test]
+    fn repeated_and_jittered_points_keep_the_pitch() {
+        let pts = plane_scan(600.0, 0.5, 80, 60);
+        let pitch = 1.0 / 600.0;
+        // Every point twice, four times, and a copy 20 um off: the pitch stays the pixel's.
+        let twice: Vec<_> = pts.iter().flat_map(|p| [*p, *p]).collect();
+        let four: Vec<_> = pts.iter().flat_map(|p| [*p; 4]).collect();
+        let jitter: Vec<_> =
+            pts.iter().flat_map(|p| [*p, Point3::new(p.x + 2e-5, p.y - 1e-5, p.z + 2e-5)]).collect();
+        for (what, cloud) in [("twice", &twice), ("four times", &four), ("jittered", &jitter)] {
+            // (A jittered copy of a neighbour can sit a jitter closer than the pixel.)
+            let got = estimate_pitch(cloud, 2e-4);
+            assert!((got - pitch).abs() < 0.05 * pitch, "{what}: {got} vs {pitch}");
+        }
+        // Without the floor the copies decide (what the probe saw).
+        assert!(estimate_pitch(&jitter, 0.0) < 0.1 * pitch);
+        // A cloud densified to half the pitch is a finer image, fully covered.
+        let dense = plane_scan(1200.0, 0.5, 160, 120);
+        let img = RangeImage::from_points(&dense, 2e-4, |_| false);
+        assert!((img.pitch - pitch / 2.0).abs() < 0.02 * pitch, "{}", img.pitch);
+        assert!(img.len() >= 160 * 120 * 9 / 10);
     }
 }

@@ -1,0 +1,185 @@
+//! The handlers of the HTTP API: each decodes its request, calls the dispatcher, encodes the
+//! answer (see [`crate::service::convert`] for every conversion).
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::IntoResponse;
+use base64::Engine;
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+
+use super::HttpState;
+use super::extract::{ApiError, Body, Path, Query};
+use crate::cloud::NonFinite;
+use crate::pipeline::Method;
+use crate::service::convert::{
+    Deleted, ErrorBody, ModelList, RegisterJson, format_by_name, method_by_name, non_finite_by_name,
+    scene_by_encoding, timeout_header,
+};
+use crate::service::dispatcher::{Health, RegisterCall};
+use crate::service::error::ServiceError;
+use crate::service::info::ServerInfo;
+use crate::service::metrics;
+use crate::service::registry::ModelView;
+use crate::service::scene_input::pack_xyz_f32;
+
+/// Query of a model upload.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct UploadQuery {
+    /// `stl`, `obj`, `ply`, `pcd` or `xyz`; detected from the content when absent.
+    pub format: Option<String>,
+}
+
+/// Query of a registration.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct RegisterQuery {
+    /// `file` (PLY / PCD / XYZ, detected; the default) or `xyz-f32` (packed little-endian
+    /// float32 x, y, z).
+    pub encoding: Option<String>,
+    /// Most instances returned (at least 1; default 64).
+    pub max_instances: Option<usize>,
+    /// Instances below this confidence are dropped (0..1, default 0.6).
+    pub min_confidence: Option<f64>,
+    /// `auto` (the default), `geometric` or `cascade` (503 without the focusing network).
+    pub method: Option<String>,
+    /// Points with a NaN / infinite coordinate: `drop` (the default; counted in
+    /// `dropped_points`) or `reject` (400).
+    pub non_finite: Option<String>,
+    /// `scene`: the answer also carries the decoded scene (`scene`), what the viewer draws,
+    /// so it sends each scene once.
+    pub include: Option<String>,
+}
+
+/// The decoded scene of a registration asked for with `include=scene`.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SceneJson {
+    pub points: usize,
+    /// Packed little-endian float32 x, y, z, base64 (standard alphabet, padded).
+    pub xyz_f32_base64: String,
+}
+
+/// A registration answer: the result, and the decoded scene when asked for.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct RegisterAnswer {
+    #[serde(flatten)]
+    pub result: RegisterJson,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene: Option<SceneJson>,
+}
+
+/// What this server runs: version, loaded networks, what `auto` resolves to.
+#[utoipa::path(get, path = "/v1/info", responses((status = 200, body = ServerInfo)))]
+pub async fn info(State(s): State<HttpState>) -> Json<ServerInfo> {
+    Json(s.dispatcher.info().clone())
+}
+
+/// Upload a CAD model (new version of `id`); features are prepared in the background.
+#[utoipa::path(put, path = "/v1/models/{id}", params(("id" = String, Path), UploadQuery),
+    request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "STL / OBJ / PLY mesh or a point cloud"),
+    responses((status = 202, body = ModelView), (status = 400, body = ErrorBody), (status = 409, body = ErrorBody)))]
+pub async fn upload_model(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+    Query(q): Query<UploadQuery>,
+    headers: HeaderMap,
+    Body(bytes): Body,
+) -> Result<(StatusCode, Json<ModelView>), ApiError> {
+    let format = format_by_name(q.format.as_deref().unwrap_or(""))?;
+    let deadline = timeout_header(headers.get("x-request-timeout-ms").map(|v| v.as_bytes()))?;
+    let view = s.dispatcher.upload_model(id, bytes, format, deadline).await?;
+    Ok((StatusCode::ACCEPTED, Json(view)))
+}
+
+/// List the models of the registry.
+#[utoipa::path(get, path = "/v1/models", responses((status = 200, body = ModelList)))]
+pub async fn list_models(State(s): State<HttpState>) -> Json<ModelList> {
+    Json(ModelList { models: s.dispatcher.list_models() })
+}
+
+/// One model: status (pending / ready / failed), sizes, versions.
+#[utoipa::path(get, path = "/v1/models/{id}", params(("id" = String, Path)),
+    responses((status = 200, body = ModelView), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn get_model(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+) -> Result<Json<ModelView>, ApiError> {
+    Ok(Json(s.dispatcher.get_model(&id)?))
+}
+
+/// Delete a model (requests already running finish with it).
+#[utoipa::path(delete, path = "/v1/models/{id}", params(("id" = String, Path)),
+    responses((status = 200, body = Deleted), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn delete_model(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+) -> Result<Json<Deleted>, ApiError> {
+    s.dispatcher.delete_model(id).await?;
+    Ok(Json(Deleted { deleted: true }))
+}
+
+/// Register a scene: the pose of every instance of model `id`. The deadline comes from the
+/// `x-request-timeout-ms` header (default: the server's).
+#[utoipa::path(post, path = "/v1/models/{id}/register", params(("id" = String, Path), RegisterQuery,
+        ("x-request-timeout-ms" = Option<u64>, Header, description = "deadline in milliseconds")),
+    request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "the scene: a PLY / PCD / XYZ file, or packed float32 xyz with encoding=xyz-f32"),
+    responses((status = 200, body = RegisterAnswer), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody),
+               (status = 409, body = ErrorBody)))]
+pub async fn register(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+    Query(q): Query<RegisterQuery>,
+    headers: HeaderMap,
+    Body(bytes): Body,
+) -> Result<Json<RegisterAnswer>, ApiError> {
+    let include_scene = match q.include.as_deref() {
+        None | Some("") => false,
+        Some("scene") => true,
+        Some(other) => {
+            return Err(
+                ServiceError::InvalidArgument(format!("include '{other}': the only value is scene")).into()
+            );
+        }
+    };
+    let call = RegisterCall {
+        model_id: id,
+        scene: scene_by_encoding(q.encoding.as_deref(), bytes)?,
+        max_instances: q.max_instances,
+        min_confidence: q.min_confidence,
+        method: q.method.as_deref().map(method_by_name).transpose()?.unwrap_or(Method::Auto),
+        // Depth cameras and PCL mark missing pixels with NaN: dropping them is the default.
+        non_finite: q.non_finite.as_deref().map(non_finite_by_name).transpose()?.unwrap_or(NonFinite::Drop),
+        include_scene,
+        deadline: timeout_header(headers.get("x-request-timeout-ms").map(|v| v.as_bytes()))?,
+    };
+    let reply = s.dispatcher.register(call).await?;
+    let scene = reply.scene.as_ref().map(|c| SceneJson {
+        points: c.len(),
+        xyz_f32_base64: base64::engine::general_purpose::STANDARD.encode(pack_xyz_f32(&c.points)),
+    });
+    Ok(Json(RegisterAnswer { result: RegisterJson::from(&reply), scene }))
+}
+
+/// Liveness: the process answers.
+#[utoipa::path(get, path = "/healthz", responses((status = 200, description = "alive")))]
+pub async fn healthz() -> &'static str {
+    "ok"
+}
+
+/// Readiness: the registry is loaded, the workers are warm and the server is not draining.
+#[utoipa::path(get, path = "/readyz", responses((status = 200, description = "ready"), (status = 503, description = "not ready")))]
+pub async fn readyz(State(s): State<HttpState>) -> (StatusCode, &'static str) {
+    match s.dispatcher.health() {
+        Health::Serving => (StatusCode::OK, "ready"),
+        Health::Starting => (StatusCode::SERVICE_UNAVAILABLE, "starting"),
+        Health::Draining => (StatusCode::SERVICE_UNAVAILABLE, "draining"),
+    }
+}
+
+/// Prometheus metrics (text format 0.0.4, every family with HELP and TYPE).
+#[utoipa::path(get, path = "/metrics", responses((status = 200, description = "Prometheus text format")))]
+pub async fn metrics_text() -> impl IntoResponse {
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")], metrics::render())
+}
