@@ -262,3 +262,35 @@ fn a_panicking_worker_answers_internal_and_the_others_continue() {
     assert!(m.sum("focusreg_dropped_total", &[("reason", "panic")]) >= 4.0);
     assert_eq!(http_get(addr, "/readyz").unwrap().status, 200);
 }
+
+/// A panic inside an ONNX Runtime session call (the test-only `fault-ort-panic-` prefix arms
+/// one for the registration's first network call) answers that request INTERNAL and loses no
+/// session: with one session per graph (`--workers 1`), the registrations after it, more than
+/// there are sessions, all run the network (the cascade) and succeed.
+#[test]
+fn a_panic_inside_a_network_call_gives_its_session_back() {
+    let tmp = tempfile::tempdir().unwrap();
+    let server = Server::start_with_env(
+        &tmp.path().join("data"),
+        &["--workers", "1", LONG_DEADLINE[0], LONG_DEADLINE[1]],
+        &[FAULTS],
+    );
+    server.wait_ready();
+    let nut = builtin_stl("nut");
+    upload_ready(server.http, "nut", &nut);
+    upload_ready(server.http, "fault-ort-panic-nut", &nut);
+    let xyz = scene_xyz();
+    let register = |id: &str| {
+        http_request(server.http, "POST", &format!("/v1/models/{id}/register?encoding=xyz-f32"), &[], &xyz)
+            .unwrap()
+    };
+    let r = register("fault-ort-panic-nut");
+    assert_eq!((r.status, r.error_kind().as_str()), (500, "internal"), "{}", r.text());
+    assert!(r.text().contains("ONNX Runtime session"), "{}", r.text());
+    for k in 0..4 {
+        let r = register("nut");
+        assert_eq!(r.status, 200, "registration {k} after the panic: {}", r.text());
+        assert_eq!(r.json()["method"], "cascade", "the network ran");
+    }
+    assert!(server.logs().contains("worker job panicked"), "{}", server.logs());
+}

@@ -119,6 +119,49 @@ pub fn voxel_downsample(cloud: &PointCloud, dl: f64) -> PointCloud {
     PointCloud { points: grid.points, normals }
 }
 
+/// The points that are not within `spacing` of an earlier point, in order (the first of a
+/// group of near-coincident points stands for it): a repeated or jittered copy of a return is
+/// not a second return. `None` when every point is kept, the case of any real scan, so that
+/// the caller keeps its slice. Greedy over a hash grid of cell `spacing`: each point looks at
+/// the kept points of its 27 neighbouring cells.
+pub fn distinct_points(points: &[Point3<f32>], spacing: f32) -> Option<Vec<Point3<f32>>> {
+    if points.len() < 2 || !(spacing > 0.0) {
+        return None;
+    }
+    let inv = 1.0 / spacing as f64;
+    let key = |p: &Point3<f32>| {
+        [
+            (p.x as f64 * inv).floor() as i64,
+            (p.y as f64 * inv).floor() as i64,
+            (p.z as f64 * inv).floor() as i64,
+        ]
+    };
+    let r2 = spacing * spacing;
+    let mut cells: FxHashMap<[i64; 3], Vec<u32>> = FxHashMap::default();
+    cells.reserve(points.len());
+    let mut kept = Vec::with_capacity(points.len());
+    let mut dropped = false;
+    for (i, p) in points.iter().enumerate() {
+        let c = key(p);
+        let near = (-1..=1).any(|dx| {
+            (-1..=1).any(|dy| {
+                (-1..=1).any(|dz| {
+                    cells
+                        .get(&[c[0] + dx, c[1] + dy, c[2] + dz])
+                        .is_some_and(|ks| ks.iter().any(|&k| (points[k as usize] - p).norm_squared() < r2))
+                })
+            })
+        });
+        if near {
+            dropped = true;
+        } else {
+            cells.entry(c).or_default().push(i as u32);
+            kept.push(*p);
+        }
+    }
+    dropped.then_some(kept)
+}
+
 #[cfg(test)]
 mod tests {
     use rand::{Rng, SeedableRng};

@@ -108,6 +108,14 @@ fn check_scale(scan: &PointCloud, diameter: f64) -> Result<(), SceneError> {
     Ok(())
 }
 
+/// Two returns closer than this (metres) are one return sent twice: a quarter voxel, at most
+/// 50 um. Below the pixel spacing of any depth camera at its working distance (0.2 mm at 10 cm
+/// for a 640x480 camera, more for everything farther) and below its depth noise, so no two
+/// real returns are merged, and above the jitter of a re-sent or re-projected point.
+pub fn same_return_distance(voxel: f32) -> f32 {
+    (0.25 * voxel).min(50e-6)
+}
+
 /// Prepares a scan (camera frame, camera at the origin looking along +z) for one model,
 /// giving up between its steps once `deadline` has passed.
 pub fn prepare_scene(
@@ -128,7 +136,13 @@ pub fn prepare_scene(
     }
     check_scale(scan, model.diameter)?;
     let voxel = model.voxel as f32;
-    let grid = voxel_grid_indexed(&scan.points, voxel as f64);
+    // Returns this close to an earlier one are that return again (a client that repeats or
+    // jitters points, or merges two captures): one point each, so that the answer does not
+    // depend on how many times a point was sent. A real scan has none.
+    let same_return = same_return_distance(voxel);
+    let distinct = crate::geometry::voxel::distinct_points(&scan.points, same_return);
+    let points: &[Point3<f32>] = distinct.as_deref().unwrap_or(&scan.points);
+    let grid = voxel_grid_indexed(points, voxel as f64);
     if grid.points.len() < MIN_POINTS {
         return Err(SceneError::TooFewPoints { got: grid.points.len(), min: MIN_POINTS });
     }
@@ -149,9 +163,8 @@ pub fn prepare_scene(
         (vec![true; grid.points.len()], Vec::new())
     };
     deadline.check()?;
-    // A scan point is background exactly when its voxel was removed with a plane. Returns
-    // within a quarter voxel of each other are one surface sample, however many times sent.
-    let range = RangeImage::from_points(&scan.points, 0.25 * voxel, |i| !keep[grid.cell_of[i] as usize]);
+    // A scan point is background exactly when its voxel was removed with a plane.
+    let range = RangeImage::from_points(points, same_return, |i| !keep[grid.cell_of[i] as usize]);
     let kept: Vec<usize> = (0..grid.points.len()).filter(|&i| keep[i]).collect();
     let fine_points: Vec<Point3<f32>> = kept.iter().map(|&i| grid.points[i]).collect();
     let fine_normals: Vec<Vector3<f32>> = kept.iter().map(|&i| normals[i]).collect();

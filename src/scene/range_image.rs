@@ -93,29 +93,37 @@ fn cell_of(p: &Point3<f32>, pitch: f64) -> Option<(i32, i32)> {
 
 /// Neighbours looked at per sampled point: a point repeated up to this many times still finds
 /// a neighbour that is not one of its own copies.
-const PITCH_NEIGHBOURS: usize = 8;
+const PITCH_NEIGHBOURS: usize = 16;
 
 /// The pixel pitch of a scan taken as an image: the median angular distance (in normalised
-/// image coordinates) from a point to its nearest neighbour that is at least `min_spacing`
-/// metres away at the point's depth. Returns closer than that are the same surface sample sent
-/// twice (a client that repeats or jitters points, or merges two captures): counting them made
-/// the pitch collapse toward zero, every cell of the image a hole, and every pose unverifiable.
-/// A real scanner's pixels are wider than `min_spacing` (a quarter of the model voxel), so the
-/// estimate of an ordinary scan is its pixel pitch exactly.
+/// image coordinates) between neighbouring returns, where returns closer than `min_spacing`
+/// metres (at their depth) are one sample, represented by the first of them in the scan's
+/// order. Returns that close are the same surface sample sent twice (a client that repeats or
+/// jitters points, or merges two captures): counting them made the pitch collapse toward
+/// zero, every cell of the image a hole and every pose unverifiable, and even a nearest copy
+/// of a neighbour biased it. A real scanner's pixels are wider than `min_spacing` (a quarter
+/// of the model voxel), so every return of an ordinary scan represents itself and the
+/// estimate is its pixel pitch exactly.
 pub fn estimate_pitch(points: &[Point3<f32>], min_spacing: f32) -> f64 {
-    let proj: Vec<Point3<f32>> =
-        points.iter().filter(|p| p.z > 0.0).map(|p| Point3::new(p.x / p.z, p.y / p.z, 0.0)).collect();
-    let depth: Vec<f32> = points.iter().filter(|p| p.z > 0.0).map(|p| p.z).collect();
+    let (proj, depth): (Vec<Point3<f32>>, Vec<f32>) =
+        points.iter().filter(|p| p.z > 0.0).map(|p| (Point3::new(p.x / p.z, p.y / p.z, 0.0), p.z)).unzip();
     if proj.len() < 2 {
         return 1e-3;
     }
     let index = KdIndex::new(&proj);
+    let floor = |i: usize| (min_spacing / depth[i]).max(0.0);
+    // The first of the returns within the floor of point `i` is `i` itself.
+    let represents = |i: usize| index.within(&proj[i], floor(i)).into_iter().all(|k| k >= i);
     let step = (proj.len() / 2000).max(1);
     let mut d: Vec<f32> = (0..proj.len())
         .step_by(step)
+        .filter(|&i| represents(i))
         .filter_map(|i| {
-            let floor = (min_spacing / depth[i]).max(0.0);
-            index.knn(&proj[i], PITCH_NEIGHBOURS + 1).iter().map(|n| n.distance).find(|&x| x > floor)
+            index
+                .knn(&proj[i], PITCH_NEIGHBOURS + 1)
+                .into_iter()
+                .find(|n| n.distance > floor(i) && represents(n.index))
+                .map(|n| n.distance)
         })
         .collect();
     if d.is_empty() {
@@ -165,9 +173,8 @@ mod tests {
         let jitter: Vec<_> =
             pts.iter().flat_map(|p| [*p, Point3::new(p.x + 2e-5, p.y - 1e-5, p.z + 2e-5)]).collect();
         for (what, cloud) in [("twice", &twice), ("four times", &four), ("jittered", &jitter)] {
-            // (A jittered copy of a neighbour can sit a jitter closer than the pixel.)
             let got = estimate_pitch(cloud, 2e-4);
-            assert!((got - pitch).abs() < 0.05 * pitch, "{what}: {got} vs {pitch}");
+            assert!((got - pitch).abs() < 1e-3 * pitch, "{what}: {got} vs {pitch}");
         }
         // Without the floor the copies decide (what the probe saw).
         assert!(estimate_pitch(&jitter, 0.0) < 0.1 * pitch);
