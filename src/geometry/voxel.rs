@@ -125,7 +125,7 @@ pub fn voxel_downsample(cloud: &PointCloud, dl: f64) -> PointCloud {
 /// the caller keeps its slice. Greedy over a hash grid of cell `spacing`: each point looks at
 /// the kept points of its 27 neighbouring cells.
 pub fn distinct_points(points: &[Point3<f32>], spacing: f32) -> Option<Vec<Point3<f32>>> {
-    if points.len() < 2 || !(spacing > 0.0) {
+    if points.len() < 2 || spacing.is_nan() || spacing <= 0.0 {
         return None;
     }
     let inv = 1.0 / spacing as f64;
