@@ -1,0 +1,96 @@
+#!/usr/bin/env bash
+# Same-run comparison of this checkout against an earlier build: builds BASE_REV in a git
+# worktree (once; reused while its binary exists), then runs `focusreg bench` of both binaries
+# alternately on the same sets, ROUNDS times each (base, new, base, new, ...), so that both see
+# the same machine conditions, and prints per set the median and p90 time per scene, the
+# per-stage medians, the ratios new / base, MF of each, and how many scenes got identical
+# predictions.
+#
+#   scripts/compare.sh BASE_REV SET [SET...]     e.g. scripts/compare.sh 1bd8412 ../shared/bench/dev
+#
+# Environment: ROUNDS (default 2), BENCH_ARGS (extra flags for both, e.g. "--per-object 2"),
+# OUT (default target/compare), NEW_BIN (default target/release/focusreg, built if missing).
+# Writes OUT/<rev>/<set>/<build>-<round>/ (predictions and summary JSON) and OUT/report.txt.
+set -euo pipefail
+BASE=${1:?usage: compare.sh BASE_REV SET [SET...]}
+shift
+[ $# -ge 1 ] || { echo "usage: compare.sh BASE_REV SET [SET...]" >&2; exit 2; }
+ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+ROUNDS=${ROUNDS:-2}
+OUT=${OUT:-$ROOT/target/compare}
+REV=$(git -C "$ROOT" rev-parse --short "$BASE")
+WT="$OUT/worktree-$REV"
+BASE_BIN="$WT/target/release/focusreg"
+NEW_BIN=${NEW_BIN:-$ROOT/target/release/focusreg}
+mkdir -p "$OUT"
+if [ ! -x "$BASE_BIN" ]; then
+  [ -d "$WT" ] || git -C "$ROOT" worktree add --detach "$WT" "$REV" >/dev/null
+  echo "compare: building $REV in $WT (a cold release build: minutes)"
+  (cd "$WT" && cargo build --release --bin focusreg -q)
+fi
+if [ ! -x "$NEW_BIN" ]; then
+  (cd "$ROOT" && cargo build --release --bin focusreg -q)
+fi
+# Both builds find the same ONNX Runtime library and networks (the base's own models/).
+export ORT_DYLIB_PATH="${ORT_DYLIB_PATH:-$ROOT/.ort/lib/libonnxruntime.so}"
+runs=()
+for set in "$@"; do
+  name=$(basename "$set")
+  for round in $(seq "$ROUNDS"); do
+    for build in base new; do
+      bin=$BASE_BIN; models="$WT/models"
+      [ $build = new ] && { bin=$NEW_BIN; models="$ROOT/models"; }
+      dir="$OUT/$REV/$name/$build-$round"
+      rm -rf "$dir"; mkdir -p "$dir"
+      echo "compare: $name round $round $build"
+      # shellcheck disable=SC2086 # BENCH_ARGS is a list of flags
+      "$bin" bench --set "$set" --pred-out "$dir/pred" --json "$dir/summary.json" --models-dir "$models" \
+        ${BENCH_ARGS:-} >"$dir/stdout.txt" 2>"$dir/stderr.txt"
+      runs+=("$name:$build:$dir")
+    done
+  done
+done
+python3 - "$OUT/report.txt" "$REV" "${runs[@]}" <<'PY'
+import glob, json, os, sys
+report, rev, runs = sys.argv[1], sys.argv[2], sys.argv[3:]
+STAGES = ["preprocess", "focus", "match", "refine", "total"]
+
+def quantile(v, q):
+    v = sorted(v)
+    return v[min(len(v) - 1, int(q * len(v)))] if v else float("nan")
+
+by = {}
+for r in runs:
+    name, build, d = r.split(":", 2)
+    preds = {}
+    for f in sorted(glob.glob(os.path.join(d, "pred", "*.json"))):
+        preds[os.path.basename(f)] = json.load(open(f))
+    summary = json.load(open(os.path.join(d, "summary.json")))
+    by.setdefault(name, {}).setdefault(build, []).append((preds, summary))
+lines = [f"same-run comparison against {rev} (alternating, {len(next(iter(by.values()))['base'])} rounds each)", ""]
+for name, b in by.items():
+    lines.append(f"== {name}")
+    stats = {}
+    for build, rounds in b.items():
+        per_stage = {s: [] for s in STAGES}
+        for preds, _ in rounds:
+            for p in preds.values():
+                for s in STAGES:
+                    per_stage[s].append(p.get("timing_ms", {}).get(s, float("nan")))
+        mf = [r[1].get("eval", {}).get("MF") for r in rounds]
+        stats[build] = {s: (quantile(v, 0.5), quantile(v, 0.9)) for s, v in per_stage.items()}
+        stats[build]["MF"] = mf[0]
+    lines.append(f"{'stage':12} {'base p50':>10} {'new p50':>10} {'ratio':>7}   {'base p90':>10} {'new p90':>10} {'ratio':>7}")
+    for s in STAGES:
+        (b50, b90), (n50, n90) = stats["base"][s], stats["new"][s]
+        lines.append(f"{s:12} {b50:10.1f} {n50:10.1f} {n50 / b50 if b50 else float('nan'):7.3f}   {b90:10.1f} {n90:10.1f} {n90 / b90 if b90 else float('nan'):7.3f}")
+    mb, mn = stats["base"]["MF"], stats["new"]["MF"]
+    lines.append(f"MF base {100 * mb:.2f}, new {100 * mn:.2f}" if mb is not None and mn is not None else "MF: no ground truth")
+    base_preds, new_preds = b["base"][0][0], b["new"][0][0]
+    same = sum(1 for k, p in base_preds.items() if k in new_preds and p.get("instances") == new_preds[k].get("instances"))
+    lines.append(f"identical predictions: {same} of {len(base_preds)} scenes")
+    lines.append("")
+text = "\n".join(lines)
+print(text)
+open(report, "w").write(text + "\n")
+PY
