@@ -86,7 +86,8 @@ fn no_module_uses_a_layer_above_it() {
                 if let Some(&u) = rank.get(used.as_str())
                     && u > r
                 {
-                    violations.push(format!("{} uses crate::{used}", f.strip_prefix(&src).unwrap().display()));
+                    violations
+                        .push(format!("{} uses crate::{used}", f.strip_prefix(&src).unwrap().display()));
                 }
             }
         }

@@ -70,7 +70,11 @@ fn readiness_follows_warm_up_and_liveness_holds() {
             assert!(t0.elapsed() < READY_TIMEOUT, "not ready in {READY_TIMEOUT:?}");
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
-        eprintln!("ready after {:?}", t0.elapsed());
+        let took = t0.elapsed();
+        eprintln!("ready after {took:?}");
+        // Ready within 3 s of start on an idle machine (BENCHMARKS.md); bounded generously here,
+        // where other test binaries share a small CI machine.
+        assert!(took < Duration::from_secs(20), "ready only after {took:?}");
         // Unknown services are reported as such.
         assert_eq!(
             check(&mut h, "no.such.Service").await.expect_err("unknown service").code(),

@@ -13,7 +13,7 @@ use nalgebra::{Point3, Vector3};
 
 use self::background::{Plane, PlaneRemoval, remove_support_planes};
 pub use self::error::SceneError;
-use self::range_image::RangeImage;
+use self::range_image::{RangeImage, estimate_pitch};
 use crate::cloud::PointCloud;
 use crate::deadline::Deadline;
 use crate::geometry::KdIndex;
@@ -140,7 +140,14 @@ pub fn prepare_scene(
     // jitters points, or merges two captures): one point each, so that the answer does not
     // depend on how many times a point was sent. A real scan has none.
     let same_return = same_return_distance(voxel);
-    let distinct = crate::geometry::voxel::distinct_points(&scan.points, same_return);
+    // The pitch first: measured between distinct returns, and telling whether there are
+    // repeated ones to merge at all (a real scan has none, and pays nothing more).
+    let pitch = estimate_pitch(&scan.points, same_return);
+    let distinct = if pitch.repeated > 0.0 {
+        crate::geometry::voxel::distinct_points(&scan.points, same_return)
+    } else {
+        None
+    };
     let points: &[Point3<f32>] = distinct.as_deref().unwrap_or(&scan.points);
     let grid = voxel_grid_indexed(points, voxel as f64);
     if grid.points.len() < MIN_POINTS {
@@ -164,7 +171,7 @@ pub fn prepare_scene(
     };
     deadline.check()?;
     // A scan point is background exactly when its voxel was removed with a plane.
-    let range = RangeImage::from_points(points, same_return, |i| !keep[grid.cell_of[i] as usize]);
+    let range = RangeImage::with_pitch(points, pitch.pitch, |i| !keep[grid.cell_of[i] as usize]);
     let kept: Vec<usize> = (0..grid.points.len()).filter(|&i| keep[i]).collect();
     let fine_points: Vec<Point3<f32>> = kept.iter().map(|&i| grid.points[i]).collect();
     let fine_normals: Vec<Vector3<f32>> = kept.iter().map(|&i| normals[i]).collect();

@@ -32,7 +32,11 @@ impl RangeImage {
     /// `background(i)` tells whether point `i` belongs to the background. Returns closer than
     /// `min_spacing` (metres) to each other are one sample: see [`estimate_pitch`].
     pub fn from_points(points: &[Point3<f32>], min_spacing: f32, background: impl Fn(usize) -> bool) -> Self {
-        let pitch = estimate_pitch(points, min_spacing);
+        Self::with_pitch(points, estimate_pitch(points, min_spacing).pitch, background)
+    }
+
+    /// [`Self::from_points`] at a pitch measured before (radians, normalised image coordinates).
+    pub fn with_pitch(points: &[Point3<f32>], pitch: f64, background: impl Fn(usize) -> bool) -> Self {
         let mut cells: FxHashMap<(i32, i32), Return> = FxHashMap::default();
         cells.reserve(points.len());
         for (i, p) in points.iter().enumerate() {
@@ -95,6 +99,16 @@ fn cell_of(p: &Point3<f32>, pitch: f64) -> Option<(i32, i32)> {
 /// a neighbour that is not one of its own copies.
 const PITCH_NEIGHBOURS: usize = 16;
 
+/// What [`estimate_pitch`] measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PitchEstimate {
+    /// Radians (normalised image coordinates).
+    pub pitch: f64,
+    /// Share of the sampled returns with another return within the spacing: 0 for a real
+    /// scan, so that the caller merges repeated returns only where there are some.
+    pub repeated: f64,
+}
+
 /// The pixel pitch of a scan taken as an image: the median angular distance (in normalised
 /// image coordinates) between neighbouring returns, where returns closer than `min_spacing`
 /// metres (at their depth) are one sample, represented by the first of them in the scan's
@@ -104,33 +118,58 @@ const PITCH_NEIGHBOURS: usize = 16;
 /// of a neighbour biased it. A real scanner's pixels are wider than `min_spacing` (a quarter
 /// of the model voxel), so every return of an ordinary scan represents itself and the
 /// estimate is its pixel pitch exactly.
-pub fn estimate_pitch(points: &[Point3<f32>], min_spacing: f32) -> f64 {
+pub fn estimate_pitch(points: &[Point3<f32>], min_spacing: f32) -> PitchEstimate {
+    let fallback = PitchEstimate { pitch: 1e-3, repeated: 0.0 };
     let (proj, depth): (Vec<Point3<f32>>, Vec<f32>) =
         points.iter().filter(|p| p.z > 0.0).map(|p| (Point3::new(p.x / p.z, p.y / p.z, 0.0), p.z)).unzip();
     if proj.len() < 2 {
-        return 1e-3;
+        return fallback;
     }
     let index = KdIndex::new(&proj);
     let floor = |i: usize| (min_spacing / depth[i]).max(0.0);
     // The first of the returns within the floor of point `i` is `i` itself.
     let represents = |i: usize| index.within(&proj[i], floor(i)).into_iter().all(|k| k >= i);
     let step = (proj.len() / 2000).max(1);
-    let mut d: Vec<f32> = (0..proj.len())
-        .step_by(step)
-        .filter(|&i| represents(i))
-        .filter_map(|i| {
-            index
-                .knn(&proj[i], PITCH_NEIGHBOURS + 1)
-                .into_iter()
-                .find(|n| n.distance > floor(i) && represents(n.index))
-                .map(|n| n.distance)
-        })
-        .collect();
+    let (mut sampled, mut repeated) = (0usize, 0usize);
+    let mut d: Vec<f32> = Vec::new();
+    // The distance from `i` to the nearest return beyond its floor that is a first return.
+    let neighbour = |i: usize| {
+        index
+            .knn(&proj[i], PITCH_NEIGHBOURS + 1)
+            .into_iter()
+            .find(|n| n.distance > floor(i) && represents(n.index))
+            .map(|n| n.distance)
+    };
+    for i in (0..proj.len()).step_by(step) {
+        sampled += 1;
+        // The common case, every return of a real scan: the nearest other return is beyond
+        // the floor (so `i` repeats nothing) and is a first return itself.
+        let nearest = index.knn(&proj[i], 2).into_iter().find(|n| n.index != i);
+        match nearest {
+            Some(n) if n.distance > floor(i) => {
+                if represents(n.index) {
+                    d.push(n.distance);
+                } else if let Some(x) = neighbour(i) {
+                    d.push(x);
+                }
+            }
+            Some(_) => {
+                repeated += 1;
+                // A copy: its first return is sampled (or not) in its own right.
+                if represents(i)
+                    && let Some(x) = neighbour(i)
+                {
+                    d.push(x);
+                }
+            }
+            None => {}
+        }
+    }
     if d.is_empty() {
-        return 1e-3;
+        return fallback;
     }
     d.sort_by(f32::total_cmp);
-    d[d.len() / 2] as f64
+    PitchEstimate { pitch: d[d.len() / 2] as f64, repeated: repeated as f64 / sampled as f64 }
 }
 
 #[cfg(test)]
@@ -174,10 +213,12 @@ mod tests {
             pts.iter().flat_map(|p| [*p, Point3::new(p.x + 2e-5, p.y - 1e-5, p.z + 2e-5)]).collect();
         for (what, cloud) in [("twice", &twice), ("four times", &four), ("jittered", &jitter)] {
             let got = estimate_pitch(cloud, 2e-4);
-            assert!((got - pitch).abs() < 1e-3 * pitch, "{what}: {got} vs {pitch}");
+            assert!((got.pitch - pitch).abs() < 1e-3 * pitch, "{what}: {got:?} vs {pitch}");
+            assert!(got.repeated > 0.9, "{what}: {got:?}");
         }
+        assert_eq!(estimate_pitch(&pts, 2e-4).repeated, 0.0, "a real scan repeats nothing");
         // Without the floor the copies decide (what the probe saw).
-        assert!(estimate_pitch(&jitter, 0.0) < 0.1 * pitch);
+        assert!(estimate_pitch(&jitter, 0.0).pitch < 0.1 * pitch);
         // A cloud densified to half the pitch is a finer image, fully covered.
         let dense = plane_scan(1200.0, 0.5, 160, 120);
         let img = RangeImage::from_points(&dense, 2e-4, |_| false);
