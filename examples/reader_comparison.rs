@@ -113,11 +113,10 @@ fn main() {
                     |_| Ok(Default::default()),
                 )
                 .map_err(|e| e.to_string())
-                .and_then(|(models, _)| {
+                .map(|(models, _)| {
                     // What a caller would do next: index the positions by the faces.
                     let m = &models[0].mesh;
-                    let _ = m.indices.iter().map(|&i| m.positions[3 * i as usize]).sum::<f32>();
-                    Ok(())
+                    m.indices.iter().map(|&i| m.positions[3 * i as usize]).sum::<f32>()
                 })
             }),
         );
