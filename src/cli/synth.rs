@@ -2,16 +2,18 @@
 
 use std::path::PathBuf;
 
-use focusreg::synth::{PlacementParams, SynthConfig, load_model, write_set};
+use focusreg::synth::{PlacementParams, SensorParams, SynthConfig, load_model, write_set};
 
 #[derive(clap::Args, Debug)]
 #[command(after_help = "Writes OUT/manifest.json, OUT/models/{models.json,<object>.stl} and \
     OUT/scenes/<object>_<kkk>/{scene.ply,gt.json} (+ labels.bin with --labels: one little-endian \
     int16 per scene.ply point, the instance id or -1 for bin and distractors). Running it again \
-    with another object into the same OUT adds that object to the set.")]
+    with another object into the same OUT adds that object to the set.\n\nBuilt-in parts: bracket, \
+    nut, screw, box, cylinder, hex_prism, tee, gear; near misses: gear_z12, gear_z20, gear_small, \
+    nut_m12, nut_m20, screw_m10x30, screw_m8x40, washer.")]
 pub struct Args {
-    /// Model: a mesh file in metres (STL, OBJ, PLY with faces) or builtin:NAME (bracket, nut,
-    /// screw, box, cylinder, hex_prism, tee).
+    /// Model: a mesh file in metres (STL, OBJ, PLY with faces) or builtin:NAME (see `focusreg synth
+    /// --help` below for the names).
     #[arg(long, default_value = "builtin:bracket")]
     pub mesh: String,
     /// Output set folder.
@@ -47,6 +49,31 @@ pub struct Args {
     /// Distractor boxes/cylinders per scene (in the cloud, not in gt.json).
     #[arg(long, default_value_t = 0)]
     pub clutter: usize,
+    /// Another part mixed into the bin (a mesh file or builtin:NAME; repeatable): dropped with
+    /// the copies, in the cloud and labels (-1), not in gt.json. Near-miss parts (another size
+    /// of the same family) test that the service does not pose them as the model.
+    #[arg(long = "distractor", value_name = "MESH")]
+    pub distractors: Vec<String>,
+    /// Fewest distractor parts per scene (each a uniformly drawn --distractor) [default: 0].
+    #[arg(long)]
+    pub n_distractors_min: Option<usize>,
+    /// Most distractor parts per scene [default: 6 with --distractor, else 0].
+    #[arg(long)]
+    pub n_distractors_max: Option<usize>,
+    /// Bins with no copy of the model (only distractors and clutter): a correct result is
+    /// no pose at all. Same as --instances 0.
+    #[arg(long, conflicts_with_all = ["instances", "n_min", "n_max"])]
+    pub empty: bool,
+    /// Depth quantisation step in metres (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    pub quantization: f64,
+    /// Share of depth-edge pixels that return a mixed (flying) depth, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    pub flying_pixels: f64,
+    /// Incidence angle in degrees beyond which returns drop out (all lost 10 degrees further;
+    /// 0: none).
+    #[arg(long, default_value_t = 0.0)]
+    pub grazing_deg: f64,
     /// Random orientations tried per copy, keeping the lowest-resting one: 1 keeps orientations
     /// uniform; more gives flatter, more physical-looking piles (orientations then biased).
     #[arg(long, default_value_t = 1)]
@@ -64,13 +91,21 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let (mesh, default_name) = load_model(&args.mesh)?;
-    let n_range = match args.instances {
+    let instances = if args.empty { Some(0) } else { args.instances };
+    let n_range = match instances {
         Some(n) => (n, n),
         None => {
             let lo = args.n_min.unwrap_or(8);
             (lo, args.n_max.unwrap_or(20.max(lo)))
         }
     };
+    let distractors = args
+        .distractors
+        .iter()
+        .map(|spec| load_model(spec).map(|(mesh, name)| (name, mesh)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let d_hi = args.n_distractors_max.unwrap_or(if distractors.is_empty() { 0 } else { 6 });
+    let n_distractors = (args.n_distractors_min.unwrap_or(0).min(d_hi), d_hi);
     let cfg = SynthConfig {
         object: args.name.unwrap_or(default_name),
         source: args.mesh.clone(),
@@ -84,6 +119,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         noise_sigma: args.noise,
         clutter: args.clutter,
         labels: args.labels,
+        distractors,
+        n_distractors,
+        sensor: SensorParams {
+            quantization: args.quantization,
+            flying_pixels: args.flying_pixels,
+            grazing_deg: args.grazing_deg,
+        },
         placement: PlacementParams {
             orientation_tries: args.orientation_tries,
             ..PlacementParams::default()

@@ -28,6 +28,7 @@ use std::path::Path;
 use crate::cloud::{Mesh, ReadOptions, read_mesh};
 use crate::geometry::symmetry::SymmetryParams;
 pub use placement::PlacementParams;
+pub use scene::SensorParams;
 pub use writer::{SetSummary, SynthError, write_set};
 
 /// How to make a set of scenes of one object.
@@ -50,8 +51,15 @@ pub struct SynthConfig {
     pub fill: f64,
     /// Gaussian depth noise, metres.
     pub noise_sigma: f64,
-    /// Distractors per scene.
+    /// Random box / cylinder distractors per scene.
     pub clutter: usize,
+    /// Other parts mixed into the bin (not in the ground truth): `(name, mesh)`.
+    pub distractors: Vec<(String, Mesh)>,
+    /// Distractor copies per scene, drawn uniformly in this inclusive range, each a uniformly
+    /// drawn part of `distractors`.
+    pub n_distractors: (usize, usize),
+    /// Sensor artefacts beyond the Gaussian noise.
+    pub sensor: scene::SensorParams,
     /// Bin wall and floor thickness, metres.
     pub wall: f64,
     /// Also write `labels.bin` per scene.
@@ -76,6 +84,9 @@ impl Default for SynthConfig {
             fill: 0.64,
             noise_sigma: 0.0003,
             clutter: 0,
+            distractors: Vec::new(),
+            n_distractors: (0, 0),
+            sensor: scene::SensorParams::default(),
             wall: bin::WALL_M,
             labels: false,
             placement: PlacementParams::default(),
@@ -94,8 +105,26 @@ impl SynthConfig {
             return Err(format!("object name '{}': use letters, digits, '_', '-', '.'", self.object));
         }
         let (lo, hi) = self.n_range;
-        if lo == 0 || lo > hi {
-            return Err(format!("instance range {lo}..={hi}: need 1 <= min <= max"));
+        if lo > hi {
+            return Err(format!("instance range {lo}..={hi}: need min <= max"));
+        }
+        let (dlo, dhi) = self.n_distractors;
+        if dlo > dhi || (dhi > 0 && self.distractors.is_empty()) {
+            return Err(format!("distractor range {dlo}..={dhi}: need min <= max and a distractor part"));
+        }
+        if hi == 0 && dhi == 0 && self.clutter == 0 {
+            return Err(
+                "a scene needs copies of the object or distractors (an empty bin has distractors)".into()
+            );
+        }
+        let s = &self.sensor;
+        let sensor_ok = (0.0..0.01).contains(&s.quantization)
+            && (0.0..=1.0).contains(&s.flying_pixels)
+            && (0.0..90.0).contains(&s.grazing_deg);
+        if !sensor_ok {
+            return Err(format!(
+                "sensor {s:?}: quantization 0..10 mm, flying pixels 0..1, grazing 0..90 degrees"
+            ));
         }
         if self.scenes == 0 || self.scenes > 100_000 {
             return Err(format!("scenes = {}: need 1..=100000", self.scenes));

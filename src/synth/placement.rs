@@ -287,12 +287,14 @@ fn settle<R: Rng + ?Sized>(
     (x, y, z, samples)
 }
 
-/// Drops `n` copies of `model` and `n_clutter` random distractors (interleaved at random) into
-/// the bin. Deterministic for the state of `rng`.
+/// Drops `n` copies of `model`, `n_clutter` random distractors and one copy of each mesh of
+/// `distractors` (all interleaved at random) into the bin. Deterministic for the state of
+/// `rng`; without `distractors` the draws are those of a pile without them.
 pub fn drop_pile<R: Rng + ?Sized>(
     model: &Mesh,
     n: usize,
     n_clutter: usize,
+    distractors: &[Mesh],
     bin: &BinSpec,
     params: &PlacementParams,
     rng: &mut R,
@@ -301,7 +303,9 @@ pub fn drop_pile<R: Rng + ?Sized>(
     let cell = params.cell.unwrap_or((size.diameter / 60.0).clamp(0.00025, 0.004));
     let clearance = params.clearance.max(0.5 * cell);
     let largest = size.extents.max();
-    let clutter: Vec<Mesh> = (0..n_clutter).map(|_| random_distractor(rng, largest)).collect();
+    let mut clutter: Vec<Mesh> = (0..n_clutter).map(|_| random_distractor(rng, largest)).collect();
+    clutter.extend(distractors.iter().cloned());
+    let n_clutter = clutter.len();
     let model_shape = Shape::new(model, cell, rng);
     let clutter_shapes: Vec<Shape> = clutter.iter().map(|m| Shape::new(m, cell, rng)).collect();
 
@@ -438,7 +442,7 @@ mod tests {
             let bin = bin_of(&model, n);
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let params = PlacementParams { orientation_tries: tries, ..Default::default() };
-            let pile = drop_pile(&model, n, clutter, &bin, &params, &mut rng);
+            let pile = drop_pile(&model, n, clutter, &[], &bin, &params, &mut rng);
             assert_eq!(pile.bodies.len(), n + clutter);
             assert_eq!(pile.instance_poses().len(), n);
             assert_eq!(pile.clutter.len(), clutter);
@@ -463,7 +467,7 @@ mod tests {
             (0..4u64)
                 .map(|seed| {
                     let params = PlacementParams { orientation_tries: tries, ..Default::default() };
-                    drop_pile(&model, 16, 0, &bin, &params, &mut ChaCha8Rng::seed_from_u64(seed)).top
+                    drop_pile(&model, 16, 0, &[], &bin, &params, &mut ChaCha8Rng::seed_from_u64(seed)).top
                 })
                 .sum::<f64>()
                 / 4.0
@@ -488,7 +492,15 @@ mod tests {
         let model = Part::builtin("nut").unwrap().mesh();
         let bin = bin_of(&model, 10);
         let run = |seed| {
-            drop_pile(&model, 10, 2, &bin, &PlacementParams::default(), &mut ChaCha8Rng::seed_from_u64(seed))
+            drop_pile(
+                &model,
+                10,
+                2,
+                &[],
+                &bin,
+                &PlacementParams::default(),
+                &mut ChaCha8Rng::seed_from_u64(seed),
+            )
         };
         assert_eq!(run(5), run(5));
         assert_ne!(run(5).bodies[0].pose, run(6).bodies[0].pose);

@@ -279,6 +279,78 @@ pub fn back_project<R: Rng + ?Sized>(img: &DepthImage, k: &Intrinsics, sigma: f6
     scan
 }
 
+/// Depth edges of more than this (metres) between neighbouring pixels can give flying pixels.
+const EDGE_STEP: f64 = 0.003;
+
+/// Applies the sensor's artefacts to a rendered image (before noise): grazing-angle holes and
+/// flying pixels at depth edges (see [`super::scene::SensorParams`]). A flying pixel is labelled
+/// background: it lies on no part.
+pub fn sensor_artefacts<R: Rng + ?Sized>(
+    img: &mut DepthImage,
+    k: &Intrinsics,
+    sensor: &super::scene::SensorParams,
+    rng: &mut R,
+) {
+    let (w, h) = (img.width, img.height);
+    let point = |d: &[f64], u: usize, v: usize| -> Option<nalgebra::Vector3<f64>> {
+        let z = d[v * w + u];
+        z.is_finite()
+            .then(|| nalgebra::Vector3::new((u as f64 - k.cx) * z / k.fx, (v as f64 - k.cy) * z / k.fy, z))
+    };
+    let depth = img.depth.clone();
+    let uniform = |rng: &mut R| rng.random::<f64>();
+    for v in 1..h.saturating_sub(1) {
+        for u in 1..w.saturating_sub(1) {
+            let i = v * w + u;
+            let Some(p) = point(&depth, u, v) else { continue };
+            if sensor.grazing_deg > 0.0
+                && let (Some(l), Some(r), Some(t), Some(b)) = (
+                    point(&depth, u - 1, v),
+                    point(&depth, u + 1, v),
+                    point(&depth, u, v - 1),
+                    point(&depth, u, v + 1),
+                )
+                && (r - l).norm() < 4.0 * EDGE_STEP
+                && (b - t).norm() < 4.0 * EDGE_STEP
+            {
+                let n = (r - l).cross(&(b - t));
+                let cos = (n.dot(&p) / (n.norm() * p.norm()).max(1e-12)).abs();
+                let angle = cos.clamp(0.0, 1.0).acos().to_degrees();
+                // Dropping out from the threshold on, every return 10 degrees further.
+                let p_drop = ((angle - sensor.grazing_deg) / 10.0).clamp(0.0, 1.0);
+                if p_drop > 0.0 && uniform(rng) < p_drop {
+                    img.depth[i] = f64::INFINITY;
+                    img.label[i] = LABEL_NONE;
+                    continue;
+                }
+            }
+            if sensor.flying_pixels > 0.0 {
+                // The nearest neighbour much closer than this pixel: it is on the far side of an edge.
+                let near = [(u - 1, v), (u + 1, v), (u, v - 1), (u, v + 1)]
+                    .iter()
+                    .filter_map(|&(a, b)| point(&depth, a, b).map(|q| q.z))
+                    .fold(f64::INFINITY, f64::min);
+                if near.is_finite() && p.z - near > EDGE_STEP && uniform(rng) < sensor.flying_pixels {
+                    let t = 0.2 + 0.6 * uniform(rng);
+                    img.depth[i] = near + t * (p.z - near);
+                    img.label[i] = LABEL_BACKGROUND;
+                }
+            }
+        }
+    }
+}
+
+/// Rounds every depth to a multiple of `step` metres, keeping each point on its pixel's ray.
+pub fn quantize(scan: &mut Scan, step: f64) {
+    for p in &mut scan.points {
+        let z = p.z as f64;
+        let q = (z / step).round() * step;
+        if z > 0.0 && q > 0.0 {
+            *p = nalgebra::Point3::from(p.coords * (q / z) as f32);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use nalgebra::{Translation3, UnitQuaternion};

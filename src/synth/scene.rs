@@ -45,13 +45,37 @@ pub struct SceneParams {
     pub noise_sigma: f64,
     /// Distractor primitives dropped with the copies (not in the ground truth).
     pub clutter: usize,
+    /// Other parts dropped with the copies, one copy each (not in the ground truth).
+    pub distractors: Vec<Mesh>,
+    /// The sensor's artefacts beyond Gaussian noise.
+    pub sensor: SensorParams,
     pub placement: PlacementParams,
 }
 
 impl Default for SceneParams {
     fn default() -> Self {
-        Self { noise_sigma: 0.0003, clutter: 0, placement: PlacementParams::default() }
+        Self {
+            noise_sigma: 0.0003,
+            clutter: 0,
+            distractors: Vec::new(),
+            sensor: SensorParams::default(),
+            placement: PlacementParams::default(),
+        }
     }
+}
+
+/// What real depth cameras add to a clean depth image (all off by default, so that sets made
+/// without them stay byte-identical).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SensorParams {
+    /// Depth step, metres (0: none): structured-light and stereo cameras quantise disparity.
+    pub quantization: f64,
+    /// Probability that a pixel on the far side of a depth edge (over 3 mm) returns a mixed
+    /// depth between the two surfaces (a flying pixel), as time-of-flight and stereo do.
+    pub flying_pixels: f64,
+    /// Incidence angle (degrees between the ray and the surface normal) beyond which returns
+    /// start to drop out, all of them 10 degrees further (0: none): grazing surfaces give holes.
+    pub grazing_deg: f64,
 }
 
 /// Ground truth of one copy.
@@ -96,12 +120,23 @@ pub fn stream(seed: u64, which: u64) -> ChaCha8Rng {
 pub const STREAM_COUNT: u64 = 0;
 pub const STREAM_PILE: u64 = 1;
 pub const STREAM_NOISE: u64 = 2;
+/// Which distractors a scene gets (the writer draws them).
+pub const STREAM_DISTRACTORS: u64 = 3;
+/// The sensor artefacts.
+pub const STREAM_SENSOR: u64 = 4;
 
 /// Drops `n` copies of `model` (plus clutter), renders the scene and every copy alone, and
 /// back-projects the noisy depth. Deterministic for (`model`, `n`, `seed`, `setup`, `params`).
 pub fn simulate(model: &Mesh, n: usize, seed: u64, setup: &Setup, params: &SceneParams) -> SimScene {
-    let pile =
-        drop_pile(model, n, params.clutter, &setup.bin, &params.placement, &mut stream(seed, STREAM_PILE));
+    let pile = drop_pile(
+        model,
+        n,
+        params.clutter,
+        &params.distractors,
+        &setup.bin,
+        &params.placement,
+        &mut stream(seed, STREAM_PILE),
+    );
     let bin_meshes = setup.bin.meshes();
     let mut items: Vec<RenderItem> = bin_meshes
         .iter()
@@ -115,8 +150,14 @@ pub fn simulate(model: &Mesh, n: usize, seed: u64, setup: &Setup, params: &Scene
         items.push(RenderItem { mesh: m, pose: setup.t_cam_world * b.pose, label });
     }
     let k = &setup.intrinsics;
-    let img = render(&items, k);
-    let scan = back_project(&img, k, params.noise_sigma, &mut stream(seed, STREAM_NOISE));
+    let mut img = render(&items, k);
+    if params.sensor != SensorParams::default() {
+        super::render::sensor_artefacts(&mut img, k, &params.sensor, &mut stream(seed, STREAM_SENSOR));
+    }
+    let mut scan = back_project(&img, k, params.noise_sigma, &mut stream(seed, STREAM_NOISE));
+    if params.sensor.quantization > 0.0 {
+        super::render::quantize(&mut scan, params.sensor.quantization);
+    }
     let poses: Vec<Pose> = pile.instance_poses().iter().map(|p| setup.t_cam_world * p).collect();
     let alone: Vec<usize> = poses.par_iter().map(|p| coverage(model, p, k)).collect();
     let mut visible = vec![0usize; poses.len()];

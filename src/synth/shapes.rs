@@ -367,21 +367,118 @@ pub fn hex_screw(
     b.finish()
 }
 
+/// A spur gear in the xy-plane, `thickness` along z (centred), with a round bore: `teeth` teeth
+/// of module `module` (pitch radius m z / 2, tip radius + m, root radius - 1.25 m), each a
+/// trapezoid half a pitch wide at the root and a quarter at the tip. Symmetry: `teeth`-fold about
+/// z and the flips about the axes through a tooth and through a gap. The family of the dev set's
+/// gear, in other sizes and tooth counts (its near misses).
+pub fn spur_gear(module: f64, teeth: usize, thickness: f64, bore_diameter: f64) -> Mesh {
+    let z = teeth.max(6);
+    // Bore segments a multiple of the tooth count, so the solid keeps the teeth's symmetry.
+    let segs = z * 48usize.div_ceil(z);
+    let outline = gear_outline(module, z);
+    prism_with_hole(&outline, &circle(bore_diameter / 2.0, segs), -thickness / 2.0, thickness / 2.0)
+}
+
+/// The outline of [`spur_gear`]: four vertices a tooth, counter-clockwise.
+pub fn gear_outline(module: f64, teeth: usize) -> Vec<[f64; 2]> {
+    let z = teeth.max(6);
+    let r = module * z as f64 / 2.0;
+    let (ra, rf) = (r + module, r - 1.25 * module);
+    let pitch = TAU / z as f64;
+    let at = |radius: f64, a: f64| [radius * a.cos(), radius * a.sin()];
+    let mut outline = Vec::with_capacity(4 * z);
+    for k in 0..z {
+        let a = k as f64 * pitch;
+        outline.extend([
+            at(rf, a - 0.25 * pitch),
+            at(ra, a - 0.125 * pitch),
+            at(ra, a + 0.125 * pitch),
+            at(rf, a + 0.25 * pitch),
+        ]);
+    }
+    outline
+}
+
 /// A named part with its parameters: what `builtin:NAME` resolves to, and the handle training
 /// data generators vary.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Part {
-    Box { size: [f64; 3] },
-    Cylinder { radius: f64, height: f64, segments: usize },
-    Bracket { leg_a: f64, leg_b: f64, thickness: f64, width: f64, chamfer: f64 },
-    Tee { flange_w: f64, flange_t: f64, stem_h: f64, stem_t: f64, width: f64 },
-    HexPrism { across_flats: f64, thickness: f64 },
-    Nut { across_flats: f64, hole_diameter: f64, thickness: f64, hole_segments: usize },
-    Screw { across_flats: f64, head_height: f64, shank_diameter: f64, length: f64, segments: usize },
+    Box {
+        size: [f64; 3],
+    },
+    Cylinder {
+        radius: f64,
+        height: f64,
+        segments: usize,
+    },
+    Bracket {
+        leg_a: f64,
+        leg_b: f64,
+        thickness: f64,
+        width: f64,
+        chamfer: f64,
+    },
+    Tee {
+        flange_w: f64,
+        flange_t: f64,
+        stem_h: f64,
+        stem_t: f64,
+        width: f64,
+    },
+    HexPrism {
+        across_flats: f64,
+        thickness: f64,
+    },
+    Nut {
+        across_flats: f64,
+        hole_diameter: f64,
+        thickness: f64,
+        hole_segments: usize,
+    },
+    Screw {
+        across_flats: f64,
+        head_height: f64,
+        shank_diameter: f64,
+        length: f64,
+        segments: usize,
+    },
+    Gear {
+        module: f64,
+        teeth: usize,
+        thickness: f64,
+        bore_diameter: f64,
+    },
+    /// A flat ring (a round outline of `segments` sides).
+    Washer {
+        outer_diameter: f64,
+        hole_diameter: f64,
+        thickness: f64,
+        segments: usize,
+    },
 }
 
-/// Names accepted by [`Part::builtin`].
-pub const BUILTIN_NAMES: [&str; 7] = ["bracket", "nut", "screw", "box", "cylinder", "hex_prism", "tee"];
+/// Names accepted by [`Part::builtin`]. After the seven basic parts come near misses of one
+/// another and of the dev set's parts (same family, another size or tooth count), for mixed-bin
+/// sets: none of them is a bench part.
+pub const BUILTIN_NAMES: [&str; 16] = [
+    "bracket",
+    "nut",
+    "screw",
+    "box",
+    "cylinder",
+    "hex_prism",
+    "tee",
+    "gear",
+    "gear_z12",
+    "gear_z20",
+    "gear_small",
+    "nut_m12",
+    "nut_m20",
+    "screw_m10x30",
+    "screw_m8x40",
+    "washer",
+];
 
 impl Part {
     /// Default part for a name (`"nut"` or `"builtin:nut"`), in metres:
@@ -410,6 +507,37 @@ impl Part {
             "tee" => {
                 Part::Tee { flange_w: 0.040, flange_t: 0.005, stem_h: 0.025, stem_t: 0.005, width: 0.020 }
             }
+            // Gears of module 2.5 mm, 10 mm thick: 16 teeth (45 mm tip diameter), 12, 20; and a
+            // 16-tooth gear of module 2 mm (36 mm).
+            "gear" => Part::Gear { module: 0.0025, teeth: 16, thickness: 0.010, bore_diameter: 0.010 },
+            "gear_z12" => Part::Gear { module: 0.0025, teeth: 12, thickness: 0.010, bore_diameter: 0.010 },
+            "gear_z20" => Part::Gear { module: 0.0025, teeth: 20, thickness: 0.010, bore_diameter: 0.010 },
+            "gear_small" => Part::Gear { module: 0.002, teeth: 16, thickness: 0.008, bore_diameter: 0.008 },
+            // ISO 4032 nuts M12 (18 mm across flats, 10.8 mm) and M20 (30 mm, 18 mm).
+            "nut_m12" => {
+                Part::Nut { across_flats: 0.018, hole_diameter: 0.012, thickness: 0.0108, hole_segments: 48 }
+            }
+            "nut_m20" => {
+                Part::Nut { across_flats: 0.030, hole_diameter: 0.020, thickness: 0.018, hole_segments: 48 }
+            }
+            "screw_m10x30" => Part::Screw {
+                across_flats: 0.016,
+                head_height: 0.0064,
+                shank_diameter: 0.010,
+                length: 0.030,
+                segments: 36,
+            },
+            "screw_m8x40" => Part::Screw {
+                across_flats: 0.013,
+                head_height: 0.0053,
+                shank_diameter: 0.008,
+                length: 0.040,
+                segments: 36,
+            },
+            // A flat washer, 30 mm outside, 17 mm hole, 3 mm thick.
+            "washer" => {
+                Part::Washer { outer_diameter: 0.030, hole_diameter: 0.017, thickness: 0.003, segments: 48 }
+            }
             _ => return None,
         })
     }
@@ -427,11 +555,19 @@ impl Part {
             Part::HexPrism { across_flats, thickness } => {
                 prism(&hexagon(across_flats), -thickness / 2.0, thickness / 2.0)
             }
+            Part::Washer { outer_diameter, hole_diameter, thickness, segments } => {
+                let segs = segments.max(6);
+                let (outer, hole) = (circle(outer_diameter / 2.0, segs), circle(hole_diameter / 2.0, segs));
+                prism_with_hole(&outer, &hole, -thickness / 2.0, thickness / 2.0)
+            }
             Part::Nut { across_flats, hole_diameter, thickness, hole_segments } => {
                 hex_nut(across_flats, hole_diameter, thickness, hole_segments)
             }
             Part::Screw { across_flats, head_height, shank_diameter, length, segments } => {
                 hex_screw(across_flats, head_height, shank_diameter, length, segments)
+            }
+            Part::Gear { module, teeth, thickness, bore_diameter } => {
+                spur_gear(module, teeth, thickness, bore_diameter)
             }
         }
     }
@@ -587,6 +723,8 @@ mod tests {
         let l_area = a * t + (b - t) * t + c * c / 2.0;
         check_solid(&l_bracket(a, b, t, w, c), l_area * w, "bracket");
         check_solid(&tee(0.04, 0.005, 0.025, 0.005, 0.02), (0.04 * 0.005 + 0.025 * 0.005) * 0.02, "tee");
+        let gear_area = poly_area(&gear_outline(0.0025, 16)) - ngon_area(0.005, 48);
+        check_solid(&spur_gear(0.0025, 16, 0.010, 0.010), gear_area * 0.010, "gear");
     }
 
     #[test]

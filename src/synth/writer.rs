@@ -16,7 +16,9 @@ use serde_json::{Map, Value, json};
 use super::SynthConfig;
 use super::bin::{BinSpec, bin_for};
 use super::placement::index;
-use super::scene::{STREAM_COUNT, SceneParams, Setup, SimScene, simulate, stream};
+use super::scene::{
+    STREAM_COUNT, STREAM_DISTRACTORS, SceneParams, SensorParams, Setup, SimScene, simulate, stream,
+};
 use crate::cloud::write::{ply_cloud, stl};
 use crate::cloud::{CloudError, Mesh, PlyEncoding, PointCloud, ReadOptions, StlEncoding, read_mesh};
 use crate::dataset::{
@@ -113,10 +115,11 @@ pub fn write_set(dir: &Path, mesh: &Mesh, cfg: &SynthConfig) -> Result<SetSummar
     write_json(&models_json, &models)?;
 
     let e = size.extents;
-    let bin = BinSpec { inner: bin_for([e.x, e.y, e.z], cfg.n_range.1), wall: cfg.wall };
+    // Room for the most copies and distractors a scene can get (the target's size stands for
+    // the distractors', which are parts of the same scale).
+    let room = (cfg.n_range.1 + cfg.n_distractors.1).max(1);
+    let bin = BinSpec { inner: bin_for([e.x, e.y, e.z], room), wall: cfg.wall };
     let setup = Setup::new(bin, cfg.res, cfg.fov_vertical_deg, cfg.fill);
-    let params =
-        SceneParams { noise_sigma: cfg.noise_sigma, clutter: cfg.clutter, placement: cfg.placement.clone() };
     let mut entries = Vec::with_capacity(cfg.scenes);
     let mut scene_seconds = Vec::with_capacity(cfg.scenes);
     for k in 0..cfg.scenes {
@@ -124,11 +127,20 @@ pub fn write_set(dir: &Path, mesh: &Mesh, cfg: &SynthConfig) -> Result<SetSummar
         let seed = cfg.seed + k as u64;
         let (lo, hi) = cfg.n_range;
         let n = lo + index(&mut stream(seed, STREAM_COUNT), hi - lo + 1);
+        let picked = scene_distractors(cfg, seed);
+        let params = SceneParams {
+            noise_sigma: cfg.noise_sigma,
+            clutter: cfg.clutter,
+            distractors: picked.iter().map(|&i| cfg.distractors[i].1.clone()).collect(),
+            sensor: cfg.sensor,
+            placement: cfg.placement.clone(),
+        };
         let sim = simulate(&model, n, seed, &setup, &params);
         let name = format!("{}_{k:03}", cfg.object);
         let sdir = scenes_dir.join(&name);
         std::fs::create_dir_all(&sdir).map_err(io_err(&sdir))?;
-        write_scene(&sdir, &sim, &setup, &info, cfg)?;
+        let names: Vec<&str> = picked.iter().map(|&i| cfg.distractors[i].0.as_str()).collect();
+        write_scene(&sdir, &sim, &setup, &info, cfg, &names)?;
         let entry = ManifestScene {
             name: name.clone(),
             path: format!("scenes/{name}"),
@@ -156,6 +168,19 @@ pub fn write_set(dir: &Path, mesh: &Mesh, cfg: &SynthConfig) -> Result<SetSummar
         symmetry_seconds,
         scene_seconds,
     })
+}
+
+/// The distractor parts of the scene of `seed`, as indices into `cfg.distractors`: a count in
+/// `n_distractors`, each part drawn uniformly (from their own stream: sets without distractors
+/// are the same as before distractors existed).
+fn scene_distractors(cfg: &SynthConfig, seed: u64) -> Vec<usize> {
+    let (lo, hi) = cfg.n_distractors;
+    if hi == 0 || cfg.distractors.is_empty() {
+        return Vec::new();
+    }
+    let rng = &mut stream(seed, STREAM_DISTRACTORS);
+    let d = lo + index(rng, hi - lo + 1);
+    (0..d).map(|_| index(rng, cfg.distractors.len())).collect()
 }
 
 /// Creates `path` and runs a writer on it, buffered.
@@ -217,6 +242,7 @@ fn write_scene(
     setup: &Setup,
     info: &ModelInfo,
     cfg: &SynthConfig,
+    distractors: &[&str],
 ) -> Result<(), SynthError> {
     let cloud = PointCloud::new(sim.scan.points.clone());
     write_file(&dir.join("scene.ply"), |w| ply_cloud(w, &cloud, PlyEncoding::BinaryLittleEndian))?;
@@ -258,6 +284,9 @@ fn write_scene(
         .collect();
     let mut stats_extra = Map::new();
     stats_extra.insert("clutter".into(), json!(cfg.clutter));
+    // Other parts in this bin: not in `instances`, a correct result has no pose on them.
+    stats_extra.insert("distractors".into(), json!(distractors));
+    stats_extra.insert("sensor".into(), sensor_json(&cfg.sensor));
     stats_extra.insert("generator".into(), json!("focusreg synth (height-field drop, exact z-buffer)"));
     let stats = SceneStats {
         num_points: sim.scan.points.len() as u64,
@@ -283,6 +312,10 @@ fn write_scene(
     };
     write_json(&dir.join("gt.json"), &gt)?;
     Ok(())
+}
+
+fn sensor_json(s: &SensorParams) -> Value {
+    json!({"quantization_m": s.quantization, "flying_pixels": s.flying_pixels, "grazing_deg": s.grazing_deg})
 }
 
 fn write_manifest(
@@ -316,6 +349,9 @@ fn write_manifest(
         "noise_sigma_m": cfg.noise_sigma,
         "wall_m": cfg.wall,
         "clutter": cfg.clutter,
+        "distractor_parts": cfg.distractors.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(),
+        "n_distractors": [cfg.n_distractors.0, cfg.n_distractors.1],
+        "sensor": sensor_json(&cfg.sensor),
         "placement": {"method": "height-field drop", "clearance_m": p.clearance, "xy_tries": p.xy_tries,
                       "slide_steps": p.slide_steps, "orientation_tries": p.orientation_tries},
         "seed_base": cfg.seed,
@@ -343,6 +379,7 @@ fn write_manifest(
 mod tests {
     use super::*;
     use crate::dataset::BenchSet;
+    use crate::synth::SensorParams;
     use crate::synth::shapes::Part;
 
     fn small(object: &str, source: &str) -> SynthConfig {
@@ -399,6 +436,119 @@ mod tests {
                 assert!(!labels.exists());
             }
         }
+    }
+
+    /// Reads a scene's cloud, GT, stats and labels.
+    fn scene_of(dir: &Path, name: &str) -> (PointCloud, SceneGt, SceneStats, Vec<i16>) {
+        let sdir = dir.join("scenes").join(name);
+        let cloud = crate::cloud::read_cloud(&sdir.join("scene.ply"), &ReadOptions::default()).unwrap();
+        let gt: SceneGt = read_json(&sdir.join("gt.json")).unwrap();
+        let stats: SceneStats = serde_json::from_value(gt.scene.clone().unwrap()).unwrap();
+        let bytes = std::fs::read(sdir.join("labels.bin")).unwrap();
+        let labels = bytes.chunks(2).map(|b| i16::from_le_bytes([b[0], b[1]])).collect();
+        (cloud, gt, stats, labels)
+    }
+
+    #[test]
+    fn distractors_are_in_the_cloud_and_not_in_the_ground_truth() {
+        let dir = tempfile::tempdir().unwrap();
+        let gear = Part::builtin("gear").unwrap().mesh();
+        let others = ["gear_z12", "gear_small"].map(|n| (n.to_string(), Part::builtin(n).unwrap().mesh()));
+        let cfg = SynthConfig {
+            labels: true,
+            n_range: (3, 3),
+            distractors: others.to_vec(),
+            n_distractors: (4, 4),
+            ..small("gear", "builtin:gear")
+        };
+        write_set(dir.path(), &gear, &cfg).unwrap();
+        let plain = SynthConfig { labels: true, n_range: (3, 3), ..small("plain", "builtin:gear") };
+        write_set(dir.path(), &gear, &plain).unwrap();
+        // Points off the targets standing on the floor inside the walls: the distractors'.
+        let raised_off_target = |name: &str| {
+            let (cloud, gt, stats, labels) = scene_of(dir.path(), name);
+            let t = crate::geometry::transform::pose_from_row_major(
+                gt.camera.as_ref().unwrap().t_cam_world.as_ref().unwrap(),
+            )
+            .unwrap()
+            .inverse();
+            let [hx, hy, _] = stats.bin_inner_xyz_m.map(|v| v / 2.0 - 0.003);
+            let n = (0..cloud.len())
+                .filter(|&i| {
+                    let w = t * cloud.points[i].cast::<f64>();
+                    labels[i] < 0 && w.z > 0.003 && w.x.abs() < hx && w.y.abs() < hy
+                })
+                .count();
+            assert_eq!(labels.len(), cloud.len());
+            assert_eq!(labels.iter().filter(|&&l| l >= 0).count() as u64, stats.num_instance_points);
+            (n, gt, stats)
+        };
+        for k in 0..2 {
+            let (n_mixed, gt, stats) = raised_off_target(&format!("gear_{k:03}"));
+            let (n_plain, ..) = raised_off_target(&format!("plain_{k:03}"));
+            assert_eq!(gt.instances.len(), 3);
+            let names = stats.extra["distractors"].as_array().unwrap();
+            assert_eq!(names.len(), 4);
+            assert!(names.iter().all(|n| ["gear_z12", "gear_small"].contains(&n.as_str().unwrap())));
+            assert_eq!(n_plain, 0);
+            assert!(n_mixed > 1000, "{n_mixed} distractor points");
+        }
+    }
+
+    #[test]
+    fn an_empty_bin_has_distractors_and_no_instances() {
+        let dir = tempfile::tempdir().unwrap();
+        let nut = Part::builtin("nut_m12").unwrap().mesh();
+        let cfg = SynthConfig {
+            labels: true,
+            n_range: (0, 0),
+            distractors: vec![("nut_m20".into(), Part::builtin("nut_m20").unwrap().mesh())],
+            n_distractors: (3, 5),
+            ..small("nut_m12", "builtin:nut_m12")
+        };
+        write_set(dir.path(), &nut, &cfg).unwrap();
+        let (cloud, gt, stats, labels) = scene_of(dir.path(), "nut_m12_000");
+        assert!(gt.instances.is_empty());
+        assert_eq!(stats.num_instance_points, 0);
+        assert!(labels.iter().all(|&l| l == -1));
+        assert!(!cloud.is_empty());
+        // Without distractors or clutter there is nothing to put in the bin.
+        let none = SynthConfig { distractors: vec![], n_distractors: (0, 0), ..cfg };
+        assert!(matches!(write_set(dir.path(), &nut, &none), Err(SynthError::Invalid(_))));
+    }
+
+    #[test]
+    fn sensor_artefacts_quantise_drop_and_fly() {
+        let dir = tempfile::tempdir().unwrap();
+        let gear = Part::builtin("gear").unwrap().mesh();
+        let clean = SynthConfig { labels: true, noise_sigma: 0.0, ..small("clean", "builtin:gear") };
+        let step = 0.001;
+        let holes = SensorParams { quantization: step, grazing_deg: 60.0, ..Default::default() };
+        let fly = SensorParams { flying_pixels: 0.5, ..Default::default() };
+        write_set(dir.path(), &gear, &clean).unwrap();
+        write_set(dir.path(), &gear, &SynthConfig { sensor: holes, object: "holes".into(), ..clean.clone() })
+            .unwrap();
+        write_set(dir.path(), &gear, &SynthConfig { sensor: fly, object: "fly".into(), ..clean.clone() })
+            .unwrap();
+        let (c, _, cs, _) = scene_of(dir.path(), "clean_000");
+        let (h, gt, hs, _) = scene_of(dir.path(), "holes_000");
+        // Same pile (the artefacts draw from their own stream), fewer returns: grazing holes.
+        assert!(h.len() < c.len(), "{} returns with grazing holes vs {} clean", h.len(), c.len());
+        assert!(hs.num_instance_points < cs.num_instance_points);
+        assert_eq!(gt.instances.iter().map(|i| i.visible_points).sum::<u64>(), hs.num_instance_points);
+        assert_eq!(hs.extra["sensor"]["grazing_deg"], json!(60.0));
+        // Depth is a multiple of the step (to f32 precision).
+        for p in h.points.iter().step_by(97) {
+            let q = p.z as f64 / step;
+            assert!((q - q.round()).abs() < 2e-3, "z {} is not on the {step} m grid", p.z);
+        }
+        // Flying pixels: the same pixels, some moved off their surface towards the camera, and
+        // those lie on no part (label -1).
+        let (f, _, _, labels) = scene_of(dir.path(), "fly_000");
+        assert_eq!(f.len(), c.len());
+        let moved: Vec<usize> = (0..f.len()).filter(|&i| (f.points[i] - c.points[i]).norm() > 1e-4).collect();
+        assert!(moved.len() > 50, "{} flying pixels", moved.len());
+        assert!(moved.iter().all(|&i| labels[i] == -1 && f.points[i].z < c.points[i].z));
     }
 
     #[test]
