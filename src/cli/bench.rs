@@ -58,6 +58,10 @@ pub struct Args {
     /// dual-masking ablation; `none` matches against every node of crop and model).
     #[arg(long, value_enum, default_value_t = Masks::Both)]
     match_masks: Masks,
+    /// Also write every scored prediction's verification features and outcome here, one JSON
+    /// object per line (what `train/fit_confidence.py` fits the confidence on).
+    #[arg(long)]
+    features_out: Option<PathBuf>,
     #[command(flatten)]
     opts: super::common::RegisterArgs,
 }
@@ -183,7 +187,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
     });
     // Scoring, if the set has ground truth.
-    let has_truth = set.scenes.iter().any(|e| e.read_gt().map(|g| !g.instances.is_empty()).unwrap_or(false));
+    // (A bin without the model has ground truth too: an empty instance list.)
+    let has_truth = set.scenes.iter().any(|e| e.read_gt().is_ok());
     if has_truth {
         let scored = BenchSet {
             scenes: set.scenes.iter().filter(|e| runs.iter().any(|r| r.name == e.name)).cloned().collect(),
@@ -192,6 +197,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let report = evaluate_set(&scored, &args.pred_out, &EvalOptions::default())?;
         println!("{report}");
         summary["eval"] = report.to_json();
+        if let Some(path) = &args.features_out {
+            super::eval::write_features(path, &args.pred_out, &report)?;
+        }
         let truths = center_truths(&scored, &runs, &models)?;
         let score_at = |hit: &dyn Fn(&PreparedModel) -> f64| -> Vec<CenterScore> {
             runs.iter()

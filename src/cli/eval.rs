@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+use anyhow::Context;
+
 use focusreg::dataset::BenchSet;
 use focusreg::eval::{self as ev, EvalOptions, Summation};
 
@@ -31,6 +33,10 @@ pub struct Args {
     /// (compensated). Only the last bits differ.
     #[arg(long, value_enum, default_value_t = SumArg::Sequential)]
     summation: SumArg,
+    /// Also write every scored prediction's verification features and outcome here, one JSON
+    /// object per line (what `train/fit_confidence.py` fits the confidence on).
+    #[arg(long)]
+    features_out: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -57,5 +63,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(path) = &args.json {
         report.write_json(path).map_err(|e| anyhow::anyhow!("writing the report: {e}"))?;
     }
+    if let Some(path) = &args.features_out {
+        write_features(path, &args.pred, &report)?;
+    }
+    Ok(())
+}
+
+/// One line per counted prediction: scene, confidence, outcome and its `evidence` features.
+pub fn write_features(
+    path: &std::path::Path,
+    pred_dir: &std::path::Path,
+    report: &ev::EvalReport,
+) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    for r in &report.scenes {
+        let Ok(file) = ev::PredictionFile::read(&ev::PredictionFile::path_for(pred_dir, &r.scene)) else {
+            continue;
+        };
+        for j in &r.score.outcomes {
+            let evidence = file.instances.get(j.prediction).and_then(|p| p.extra.get("evidence"));
+            let line = serde_json::json!({
+                "scene": r.scene,
+                "object": r.object,
+                "confidence": j.confidence,
+                "outcome": format!("{:?}", j.outcome).to_lowercase(),
+                "evidence": evidence,
+            });
+            writeln!(out, "{line}")?;
+        }
+    }
+    out.flush()?;
     Ok(())
 }

@@ -25,6 +25,7 @@ pub mod arith;
 pub mod centers;
 mod error;
 pub mod predictions;
+pub mod reliability;
 pub mod report;
 pub mod score;
 
@@ -36,7 +37,7 @@ pub use arith::Summation;
 pub use error::EvalError;
 pub use predictions::{Prediction, PredictionFault, PredictionFile, ScoredPrediction};
 pub use report::{EvalReport, SceneResult, Summary};
-pub use score::{Match, SceneScore, SceneTruth};
+pub use score::{Judged, Match, Outcome, SceneScore, SceneTruth};
 
 use crate::dataset::{BenchSet, ModelInfo, SceneEntry, SceneGt};
 

@@ -10,6 +10,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
+use super::reliability::Reliability;
 use super::score::SceneScore;
 use super::{EvalError, EvalOptions, Summation};
 use crate::dataset::write_json;
@@ -92,6 +93,8 @@ pub struct EvalReport {
     /// By object name.
     pub per_object: BTreeMap<String, Summary>,
     pub overall: Summary,
+    /// Pooled calibration figures.
+    pub reliability: Reliability,
 }
 
 #[derive(Serialize)]
@@ -108,6 +111,7 @@ struct JsonReport<'a> {
     overall: &'a Summary,
     errors: BTreeMap<&'a str, &'a str>,
     options: &'a EvalOptions,
+    reliability: &'a Reliability,
 }
 
 impl EvalReport {
@@ -121,7 +125,8 @@ impl EvalReport {
             .map(|(k, rows)| (k.to_string(), Summary::of(rows.iter().copied(), options.summation)))
             .collect();
         let overall = Summary::of(&scenes, options.summation);
-        Self { options, scenes, per_object, overall }
+        let reliability = Reliability::of(&scenes);
+        Self { options, scenes, per_object, overall, reliability }
     }
 
     /// Scenes that failed, with the reason.
@@ -148,6 +153,7 @@ impl EvalReport {
             overall: &self.overall,
             errors: self.failures().collect(),
             options: &self.options,
+            reliability: &self.reliability,
         }
     }
 
@@ -192,6 +198,7 @@ impl fmt::Display for EvalReport {
         for (scene, why) in self.failures() {
             writeln!(out, "  {scene}: {why}")?;
         }
+        write!(out, "{}", self.reliability)?;
         f.write_str(&out)
     }
 }
@@ -214,6 +221,7 @@ mod tests {
             .collect();
         SceneResult {
             score: SceneScore {
+                instances: 4,
                 targets: 4,
                 predictions: rre.len(),
                 tp: rre.len(),
@@ -224,6 +232,7 @@ mod tests {
                 mean_rre_deg: None,
                 mean_rte_m: None,
                 matches,
+                outcomes: Vec::new(),
             },
             scene: format!("{object}_{recall}"),
             object: object.into(),

@@ -96,6 +96,9 @@ pub struct Match {
 /// The numbers of one scene (evaluate.py's per-scene row, without name and failure flag).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SceneScore {
+    /// Ground-truth instances, visible or not (0: a bin without the model).
+    #[serde(skip)]
+    pub instances: usize,
     pub targets: usize,
     pub predictions: usize,
     pub tp: usize,
@@ -109,6 +112,31 @@ pub struct SceneScore {
     /// Every hit, in matching order (true positives and ignored hits).
     #[serde(skip)]
     pub matches: Vec<Match>,
+    /// Every prediction's confidence and outcome, in matching order (for calibration: the
+    /// outcome of a prediction depends only on those matched before it, so the predictions at
+    /// or above a confidence score the same as a run that returned only those).
+    #[serde(skip)]
+    pub outcomes: Vec<Judged>,
+}
+
+/// One prediction's outcome.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Judged {
+    /// Index into the scene's predictions.
+    pub prediction: usize,
+    pub confidence: f64,
+    pub outcome: Outcome,
+}
+
+/// What one prediction turned out to be.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// It hit a target.
+    Hit,
+    /// It hit a barely visible instance: neither right nor wrong.
+    Ignored,
+    /// It hit nothing (a duplicate, a pose on another part, a wrong pose).
+    Wrong,
 }
 
 impl SceneScore {
@@ -138,6 +166,7 @@ pub fn score(truth: &SceneTruth, preds: &[ScoredPrediction], opts: &EvalOptions)
     let mut used = vec![false; truth.instances.len()];
     let (mut tp, mut fp, mut ignored) = (0, 0, 0);
     let mut matches = Vec::new();
+    let mut outcomes = Vec::with_capacity(preds.len());
     for pi in matching_order(preds) {
         let p = &preds[pi].pose;
         // (instance, rte, rre) of the best passing variant so far.
@@ -155,6 +184,11 @@ pub fn score(truth: &SceneTruth, preds: &[ScoredPrediction], opts: &EvalOptions)
         }
         let Some((gi, t, r)) = best else {
             fp += 1;
+            outcomes.push(Judged {
+                prediction: pi,
+                confidence: preds[pi].confidence,
+                outcome: Outcome::Wrong,
+            });
             continue;
         };
         used[gi] = true;
@@ -164,6 +198,8 @@ pub fn score(truth: &SceneTruth, preds: &[ScoredPrediction], opts: &EvalOptions)
         } else {
             ignored += 1;
         }
+        let outcome = if target { Outcome::Hit } else { Outcome::Ignored };
+        outcomes.push(Judged { prediction: pi, confidence: preds[pi].confidence, outcome });
         matches.push(Match { prediction: pi, gt: gi, rre_deg: r, rte_m: t, target });
     }
     let targets = truth.targets();
@@ -172,6 +208,7 @@ pub fn score(truth: &SceneTruth, preds: &[ScoredPrediction], opts: &EvalOptions)
     let precision =
         if counted == 0 { if targets == 0 { 1.0 } else { 0.0 } } else { tp as f64 / counted as f64 };
     let mut out = SceneScore {
+        instances: truth.instances.len(),
         targets,
         predictions: preds.len(),
         tp,
@@ -182,6 +219,7 @@ pub fn score(truth: &SceneTruth, preds: &[ScoredPrediction], opts: &EvalOptions)
         mean_rre_deg: None,
         mean_rte_m: None,
         matches,
+        outcomes,
     };
     if tp > 0 {
         out.mean_rre_deg = Some(s.sum(out.tp_errors().map(|e| e.0)) / tp as f64);
