@@ -7,21 +7,9 @@
 //! catch regressions, not noise.
 
 use std::path::Path;
-use std::process::Command;
 
-fn focusreg(args: &[&str]) {
-    let out = Command::new(env!("CARGO_BIN_EXE_focusreg"))
-        .args(args)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("run focusreg");
-    assert!(
-        out.status.success(),
-        "focusreg {args:?} failed: {}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
+mod common;
+use common::focusreg_ok;
 
 /// Synthesises three scenes of `part`, benches them with `--method method`, returns the
 /// summary JSON.
@@ -30,7 +18,7 @@ fn synth_and_bench(dir: &Path, part: &str, seed: u64, method: &str) -> serde_jso
     let pred = dir.join(format!("{part}-{method}-pred"));
     let summary = dir.join(format!("{part}-{method}.json"));
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    focusreg(&[
+    focusreg_ok(&[
         "synth",
         "--mesh",
         &format!("builtin:{part}"),
@@ -46,7 +34,7 @@ fn synth_and_bench(dir: &Path, part: &str, seed: u64, method: &str) -> serde_jso
         &s(&set),
     ]);
     let summary_s = s(&summary);
-    focusreg(&[
+    focusreg_ok(&[
         "bench",
         "--set",
         &s(&set),

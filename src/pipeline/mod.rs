@@ -29,8 +29,9 @@ use crate::geometry::icp::IcpTarget;
 use crate::matching::{Hypothesis, MatchError, Matcher};
 use crate::model::PreparedModel;
 use crate::pose::dedup::{Candidate, suppress_duplicates};
+use crate::pose::evidence::{Calibration, Evidence, ModelSurface, surface_evidence};
 use crate::pose::refine::refine;
-use crate::pose::verify::{Support, VerifyParams, confidence, verify};
+use crate::pose::verify::{VerifyParams, confidence, verify};
 use crate::scene::{SceneData, prepare_scene};
 
 /// Request-level options.
@@ -78,7 +79,8 @@ pub struct Instance {
     pub center: Point3<f64>,
     /// Supported share of the observable model surface.
     pub inlier_ratio: f64,
-    pub support: Support,
+    /// What verification found; `confidence` is the calibrated probability of it.
+    pub evidence: Evidence,
 }
 
 /// Wall time per stage, milliseconds.
@@ -306,8 +308,9 @@ impl Pipeline {
     }
 
     /// The matching work of one proposal: hypotheses from the matcher, each refined by ICP and
-    /// verified against the scan; the best one (one proposal holds one instance) if it reaches
-    /// the minimum confidence.
+    /// checked against the scan; the few that the scan supports best are also checked against
+    /// the scene around them, and the most probably right one (one proposal holds one
+    /// instance) is kept if it reaches the minimum confidence.
     pub fn match_job(&self, job: &MatchJob) -> Result<MatchOutcome, PipelineError> {
         let t = Instant::now();
         let (scene, model) = (&*job.scene, &*job.model);
@@ -320,22 +323,30 @@ impl Pipeline {
         let hyps = self.hypotheses(job)?;
         let match_ms = ms_since(t);
         let t = Instant::now();
-        let mut best: Option<Candidate<Instance>> = None;
+        let mut checked = Vec::with_capacity(hyps.len());
         for h in &hyps {
             job.deadline.check()?;
             let refined = refine(samples, normals, &target, h.pose, voxel);
             let (support, cells) = verify(samples, normals, &refined.pose, &scene.range, &vparams);
-            let conf = confidence(&support, &vparams);
-            let center = refined.pose * model.center;
-            let inst = Instance {
-                pose: refined.pose,
-                confidence: conf,
-                center,
-                inlier_ratio: support.consistency(),
-                support,
-            };
-            // Ties go to the later hypothesis, as `Iterator::max_by` decides them.
-            if best.as_ref().is_none_or(|b| conf >= b.confidence) {
+            checked.push((confidence(&support, &vparams), refined.pose, support, cells));
+        }
+        // Stable: among equal scan scores the earlier hypothesis (the matcher's better) leads.
+        checked.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let calibration = Calibration::embedded();
+        let surface_model = ModelSurface::new(samples, normals, model.center, model.radius);
+        let mut best: Option<Candidate<Instance>> = None;
+        for (_, pose, support, cells) in checked.into_iter().take(SCENE_CHECKED_HYPOTHESES) {
+            let scan_only = Evidence::new(support, Default::default(), &vparams);
+            if calibration.bound_before_surface(&scan_only) < job.min_confidence {
+                continue; // no scene around it could lift it to the minimum
+            }
+            let surface = surface_evidence(&surface_model, &pose, &scene.fine, &vparams);
+            let evidence = Evidence { surface, ..scan_only };
+            let conf = calibration.probability(&evidence);
+            let center = pose * model.center;
+            let inst =
+                Instance { pose, confidence: conf, center, inlier_ratio: support.consistency(), evidence };
+            if best.as_ref().is_none_or(|b| conf > b.confidence) {
                 best = Some(Candidate { center, confidence: conf, cells, payload: inst });
             }
         }
@@ -343,6 +354,10 @@ impl Pipeline {
         Ok(MatchOutcome { found, match_ms, refine_ms: ms_since(t) })
     }
 }
+
+/// Hypotheses per proposal, best by the scan test, that are also checked against the scene
+/// around them (that check costs a k-d tree of the posed model).
+const SCENE_CHECKED_HYPOTHESES: usize = 3;
 
 /// Runs the stages here: each job list in parallel on rayon's pool.
 pub struct LocalRunner<'a>(pub &'a Pipeline);

@@ -110,6 +110,7 @@ impl Registration {
                     let mut p = Prediction::new(&i.pose, i.confidence);
                     p.center = Some([i.center.x, i.center.y, i.center.z]);
                     p.inlier_ratio = Some(i.inlier_ratio);
+                    p.extra.insert("evidence".into(), evidence_json(&i.evidence));
                     p
                 })
                 .collect(),
@@ -117,4 +118,10 @@ impl Registration {
             extra: Default::default(),
         }
     }
+}
+
+/// The verification features of an instance by name (what its confidence was computed from).
+fn evidence_json(e: &crate::pose::evidence::Evidence) -> JsonValue {
+    let features = crate::pose::evidence::FEATURES.iter().zip(e.features());
+    JsonValue::Object(features.map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect())
 }

@@ -1,6 +1,7 @@
-//! From hypotheses to answers: refinement, verification against the scan, confidence and
-//! duplicate suppression.
+//! From hypotheses to answers: refinement, verification against the scan and the scene around
+//! the pose, calibrated confidence and duplicate suppression.
 
 pub mod dedup;
+pub mod evidence;
 pub mod refine;
 pub mod verify;

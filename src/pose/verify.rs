@@ -6,6 +6,11 @@
 //! supported (within tolerance), violating (the scan saw a surface behind it, so this space is
 //! empty), occluded (something is in front of it) or unknown (no return on that ray).
 //! Occluded samples are neutral: parts in a bin hide each other.
+//!
+//! The outline is checked too (the depth-edge test of the point-pair methods that led the BOP
+//! challenge): just outside the pose's silhouette the scan must fall away (a depth edge), hide
+//! it (an occluder) or show nothing. Where it carries on at the part's depth, the surface goes
+//! on beyond the model: the pose sits on a larger part (a pinion placed on a spur gear).
 
 use nalgebra::{Point3, Vector3};
 use rustc_hash::FxHashMap;
@@ -24,6 +29,17 @@ pub struct Support {
     pub occluded: usize,
     /// No return on the ray, or only a background (support plane) return at the sample's depth.
     pub unknown: usize,
+    /// Probes just outside the silhouette that saw a depth edge, background or nothing.
+    pub outline_edges: usize,
+    /// Probes just outside the silhouette where the scan carries on at the part's depth.
+    pub outline_continued: usize,
+    /// Mean |depth difference| of the supported samples, in tolerances: a right pose fits to
+    /// the sensor noise, a pose on a similar part (an M8 shank on an M10 one) only roughly.
+    pub mean_residual: f64,
+    /// How far the supported samples are from lying in one plane: sqrt(smallest / largest
+    /// principal variance). A pose supported by a flat patch alone is ambiguous with every
+    /// other part that has such a patch (a tee seen only by its flange, on a bracket's leg).
+    pub relief: f64,
 }
 
 impl Support {
@@ -38,6 +54,12 @@ impl Support {
     /// Share of the visible samples the scan supports.
     pub fn coverage(&self) -> f64 {
         if self.visible == 0 { 0.0 } else { self.supported as f64 / self.visible as f64 }
+    }
+
+    /// Share of the decided outline probes where the scan carries on past the silhouette.
+    pub fn outline_continuation(&self) -> f64 {
+        let n = self.outline_edges + self.outline_continued;
+        if n == 0 { 0.0 } else { self.outline_continued as f64 / n as f64 }
     }
 }
 
@@ -85,6 +107,8 @@ pub fn verify(
     }
     let mut s = Support::default();
     let mut cells = Vec::new();
+    let mut residual = 0.0f64;
+    let mut supported_pts: Vec<Point3<f32>> = Vec::new();
     for &i in &front {
         let p = &pts[i];
         if p.z > nearest[&key(p)] + params.tolerance {
@@ -100,6 +124,8 @@ pub fn verify(
                     s.unknown += 1;
                 } else if d.abs() <= params.tolerance {
                     s.supported += 1;
+                    residual += (d.abs() / params.tolerance) as f64;
+                    supported_pts.push(*p);
                     if let Some(c) = scan.cell(p) {
                         cells.push(c);
                     }
@@ -111,7 +137,52 @@ pub fn verify(
             }
         }
     }
+    probe_outline(&nearest, coarse, scan, params.tolerance, &mut s);
+    if s.supported > 0 {
+        s.mean_residual = residual / s.supported as f64;
+        s.relief = relief(&supported_pts);
+    }
     (s, cells)
+}
+
+/// sqrt(smallest / largest eigenvalue) of the points' covariance (0 for coplanar points).
+fn relief(points: &[Point3<f32>]) -> f64 {
+    let n = points.len() as f64;
+    let mean = points.iter().fold(nalgebra::Vector3::<f64>::zeros(), |a, p| a + p.coords.cast::<f64>()) / n;
+    let cov = points.iter().fold(nalgebra::Matrix3::<f64>::zeros(), |a, p| {
+        let d = p.coords.cast::<f64>() - mean;
+        a + d * d.transpose()
+    }) / n;
+    let ev = nalgebra::SymmetricEigen::new(cov).eigenvalues;
+    let (lo, hi) = (ev.min().max(0.0), ev.max());
+    if hi > 0.0 { (lo / hi).sqrt() } else { 0.0 }
+}
+
+/// Looks one silhouette cell beyond every outline cell of `footprint` (coarse cell -> nearest
+/// model depth) and counts what the scan shows there, against the model's depth at the outline.
+fn probe_outline(
+    footprint: &FxHashMap<(i64, i64), f32>,
+    coarse: f64,
+    scan: &RangeImage,
+    tolerance: f32,
+    s: &mut Support,
+) {
+    for (&(u, v), &z) in footprint {
+        for (du, dv) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
+            // Two cells clear of the footprint: a one-cell gap between samples is no outline.
+            let out = (u + du, v + dv);
+            if footprint.contains_key(&out) || footprint.contains_key(&(u + 2 * du, v + 2 * dv)) {
+                continue;
+            }
+            let ray = |k: i64| ((k as f64 + 0.5) * coarse * z as f64) as f32;
+            match scan.return_at(&Point3::new(ray(out.0), ray(out.1), z)) {
+                None => s.outline_edges += 1,
+                Some(r) if r.background || r.depth > z + tolerance => s.outline_edges += 1,
+                Some(r) if r.depth < z - tolerance => {} // an occluder: says nothing
+                Some(_) => s.outline_continued += 1,
+            }
+        }
+    }
 }
 
 /// Confidence in [0, 1]: consistency, scaled down while the supported part is small.
@@ -119,4 +190,25 @@ pub fn confidence(s: &Support, params: &VerifyParams) -> f64 {
     let c = s.consistency();
     let cov = (s.coverage() / params.full_coverage).min(1.0);
     c * c * cov
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relief_is_zero_for_a_flat_patch_and_large_for_a_solid_corner() {
+        let flat: Vec<Point3<f32>> =
+            (0..100).map(|i| Point3::new((i % 10) as f32, (i / 10) as f32, 0.5 * (i % 10) as f32)).collect();
+        assert!(relief(&flat) < 1e-3, "{}", relief(&flat));
+        // Three faces of a cube meeting at a corner: no plane holds them.
+        let mut corner = Vec::new();
+        for a in 0..10 {
+            for b in 0..10 {
+                let (a, b) = (a as f32, b as f32);
+                corner.extend([Point3::new(a, b, 0.0), Point3::new(a, 0.0, b), Point3::new(0.0, a, b)]);
+            }
+        }
+        assert!(relief(&corner) > 0.4, "{}", relief(&corner));
+    }
 }

@@ -717,3 +717,15 @@ pub async fn raw_grpc(
         body: data,
     }
 }
+
+/// Runs the `focusreg` CLI with `args` (warnings only in its log) and fails the test, with its
+/// stderr, unless it succeeds.
+pub fn focusreg_ok(args: &[&str]) {
+    let out = Command::new(BIN).args(args).env("RUST_LOG", "warn").output().expect("run focusreg");
+    assert!(
+        out.status.success(),
+        "focusreg {args:?} failed: {}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

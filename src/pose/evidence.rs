@@ -1,0 +1,313 @@
+//! What a pose leaves explained and unexplained in the scene around it, and the calibrated
+//! confidence computed from all the verification evidence.
+//!
+//! After Aldoma et al.'s global hypotheses verification (ECCV 2012): a right pose explains the
+//! scene points on the model's surface, their normals agree with the model's, and the scene does
+//! not carry on smoothly past the model's border. The last one, *clutter*, is what a pose on the
+//! wrong part shows: a pinion placed on a spur gear explains the gear's hub and leaves its rim,
+//! the same surface continued, unexplained around it.
+//!
+//! The features are ratios, free of the part's size and the scan's density, so one fitted
+//! calibration ([`Calibration`]) serves parts it never saw.
+
+use std::sync::LazyLock;
+
+use nalgebra::{Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::verify::{Support, VerifyParams, confidence as heuristic};
+use crate::geometry::{KdIndex, Pose};
+use crate::scene::OrientedCloud;
+
+/// Scene points around a pose, by what the pose makes of them.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SurfaceEvidence {
+    /// Within tolerance of the posed model surface.
+    pub explained: usize,
+    /// Of those, how many have a normal within [`NORMAL_AGREEMENT_DEG`] of the model's.
+    pub normals_agree: usize,
+    /// Just beyond the posed surface (up to [`CLUTTER_VOXELS`] voxels) and continuing it: in
+    /// its tangent plane, with a parallel normal.
+    pub clutter: usize,
+}
+
+impl SurfaceEvidence {
+    pub fn normal_agreement(&self) -> f64 {
+        if self.explained == 0 { 0.0 } else { self.normals_agree as f64 / self.explained as f64 }
+    }
+
+    /// Share of the explained-or-continuing points that the pose leaves unexplained.
+    pub fn clutter_ratio(&self) -> f64 {
+        let n = self.explained + self.clutter;
+        if n == 0 { 0.0 } else { self.clutter as f64 / n as f64 }
+    }
+}
+
+/// Normals closer than this agree (degrees).
+pub const NORMAL_AGREEMENT_DEG: f32 = 30.0;
+/// How far past the model's surface continuing scene points count as clutter (voxels).
+pub const CLUTTER_VOXELS: f32 = 4.0;
+/// Model samples looked at for the surface a scene point might continue.
+const CONTINUATION_NEIGHBOURS: usize = 8;
+
+/// The model's samples indexed in its own frame, built once per proposal: scene points are
+/// taken into the model frame for each hypothesis instead of re-indexing the posed model.
+pub struct ModelSurface<'a> {
+    samples: &'a [Point3<f32>],
+    normals: &'a [Vector3<f32>],
+    index: KdIndex,
+    center: Point3<f64>,
+    /// The model's extent around `center`.
+    radius: f64,
+}
+
+impl<'a> ModelSurface<'a> {
+    pub fn new(
+        samples: &'a [Point3<f32>],
+        normals: &'a [Vector3<f32>],
+        center: Point3<f64>,
+        radius: f64,
+    ) -> Self {
+        Self { samples, normals, index: KdIndex::new(samples), center, radius }
+    }
+}
+
+/// Classifies the scene points near the model at `pose`.
+pub fn surface_evidence(
+    model: &ModelSurface<'_>,
+    pose: &Pose,
+    scene: &OrientedCloud,
+    params: &VerifyParams,
+) -> SurfaceEvidence {
+    let mut e = SurfaceEvidence::default();
+    if model.samples.is_empty() || model.normals.len() != model.samples.len() {
+        return e;
+    }
+    let inv = pose.inverse();
+    let (r, t) =
+        (inv.rotation.to_rotation_matrix().matrix().cast::<f32>(), inv.translation.vector.cast::<f32>());
+    let reach = CLUTTER_VOXELS * params.sample_spacing;
+    let c = pose * model.center;
+    let query = Point3::new(c.x as f32, c.y as f32, c.z as f32);
+    let cos_agree = NORMAL_AGREEMENT_DEG.to_radians().cos();
+    let (pts, ns) = (model.samples, model.normals);
+    for i in scene.index.within(&query, model.radius as f32 + reach) {
+        // The scene point and its normal in the model frame.
+        let p = Point3::from(r * scene.points[i].coords + t);
+        let np = r * scene.normals[i];
+        let Some(nb) = model.index.nearest(&p) else { continue };
+        let parallel = |j: usize| np.dot(&ns[j]).abs() >= cos_agree;
+        if nb.distance <= params.tolerance {
+            e.explained += 1;
+            e.normals_agree += usize::from(parallel(nb.index));
+        } else if nb.distance <= reach {
+            // Near an edge the nearest sample is often on the side face: any of the nearest few
+            // whose tangent plane the point lies in, with a parallel normal, is continued.
+            let continues =
+                model.index.knn_within(&p, CONTINUATION_NEIGHBOURS, reach).iter().any(|n| {
+                    parallel(n.index) && ns[n.index].dot(&(p - pts[n.index])).abs() <= params.tolerance
+                });
+            e.clutter += usize::from(continues);
+        }
+    }
+    e
+}
+
+/// Names of the features, in the order of [`Evidence::features`] and of the calibration file.
+pub const FEATURES: [&str; 8] = [
+    "consistency",
+    "coverage",
+    "outline_continuation",
+    "clutter",
+    "normal_agreement",
+    "heuristic",
+    "mean_residual",
+    "relief",
+];
+
+/// The features [`surface_evidence`] gives (ratios in [0, 1]); the others come from the scan test.
+const SURFACE_FEATURES: [usize; 2] = [3, 4];
+
+/// Everything verification found out about one pose.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Evidence {
+    pub support: Support,
+    pub surface: SurfaceEvidence,
+    /// The confidence of the scan test alone (consistency and coverage).
+    pub heuristic: f64,
+}
+
+impl Evidence {
+    pub fn new(support: Support, surface: SurfaceEvidence, params: &VerifyParams) -> Self {
+        Self { support, surface, heuristic: heuristic(&support, params) }
+    }
+
+    pub fn features(&self) -> [f64; FEATURES.len()] {
+        [
+            self.support.consistency(),
+            self.support.coverage(),
+            self.support.outline_continuation(),
+            self.surface.clutter_ratio(),
+            self.surface.normal_agreement(),
+            self.heuristic,
+            self.support.mean_residual,
+            self.support.relief,
+        ]
+    }
+}
+
+/// Why a calibration file is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationError {
+    #[error("calibration file: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("calibration version {found} is not supported (this build reads {supported})")]
+    Version { found: u32, supported: u32 },
+    #[error("calibration features {found:?} do not match this build's {expected:?}")]
+    Features { found: Vec<String>, expected: Vec<String> },
+    #[error("calibration weights must be {expected} finite numbers and a finite bias")]
+    Weights { expected: usize },
+}
+
+/// A logistic model of P(pose is right | evidence), fitted by `train/fit_confidence.py` on
+/// generated scenes of parts that are in no bench set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    pub version: u32,
+    pub features: Vec<String>,
+    pub weights: Vec<f64>,
+    pub bias: f64,
+    /// What it was fitted on (sets, poses), for the record.
+    #[serde(default)]
+    pub fitted_on: String,
+}
+
+/// The calibration shipped in the binary.
+static EMBEDDED: LazyLock<Calibration> = LazyLock::new(|| {
+    Calibration::from_json(include_str!("../../models/confidence/calibration.json"))
+        .expect("the shipped calibration matches this build (checked by a test)")
+});
+
+impl Calibration {
+    pub const VERSION: u32 = 1;
+
+    /// The shipped calibration.
+    pub fn embedded() -> &'static Calibration {
+        &EMBEDDED
+    }
+
+    /// Parses and checks a calibration file against this build's features.
+    pub fn from_json(text: &str) -> Result<Self, CalibrationError> {
+        let c: Calibration = serde_json::from_str(text)?;
+        if c.version != Self::VERSION {
+            return Err(CalibrationError::Version { found: c.version, supported: Self::VERSION });
+        }
+        if c.features.iter().map(String::as_str).ne(FEATURES) {
+            return Err(CalibrationError::Features {
+                found: c.features,
+                expected: FEATURES.iter().map(|s| s.to_string()).collect(),
+            });
+        }
+        if c.weights.len() != FEATURES.len()
+            || !c.bias.is_finite()
+            || c.weights.iter().any(|w| !w.is_finite())
+        {
+            return Err(CalibrationError::Weights { expected: FEATURES.len() });
+        }
+        Ok(c)
+    }
+
+    /// P(pose is right) for this evidence.
+    pub fn probability(&self, e: &Evidence) -> f64 {
+        let z = self.bias + self.weights.iter().zip(e.features()).map(|(w, f)| w * f).sum::<f64>();
+        1.0 / (1.0 + (-z).exp())
+    }
+
+    /// The highest probability any scene-surface evidence could give a pose with this scan
+    /// support: below the minimum confidence, the surface check can be skipped.
+    pub fn bound_before_surface(&self, e: &Evidence) -> f64 {
+        let mut f = e.features();
+        for k in SURFACE_FEATURES {
+            f[k] = if self.weights[k] > 0.0 { 1.0 } else { 0.0 };
+        }
+        let z = self.bias + self.weights.iter().zip(f).map(|(w, f)| w * f).sum::<f64>();
+        1.0 / (1.0 + (-z).exp())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_calibration_loads_and_rewards_evidence() {
+        let c = Calibration::embedded();
+        let good = Evidence {
+            support: Support {
+                visible: 100,
+                supported: 60,
+                occluded: 40,
+                outline_edges: 50,
+                ..Support::default()
+            },
+            surface: SurfaceEvidence { explained: 200, normals_agree: 190, clutter: 2 },
+            heuristic: 1.0,
+        };
+        // The same scan support, but the surface carries on all around it: another part.
+        let on_larger_part = Evidence {
+            support: Support { outline_edges: 5, outline_continued: 45, ..good.support },
+            surface: SurfaceEvidence { clutter: 150, ..good.surface },
+            ..good
+        };
+        let (p, q) = (c.probability(&good), c.probability(&on_larger_part));
+        assert!(p > 0.9 && q < 0.5, "good {p}, on a larger part {q}");
+        assert!(c.probability(&Evidence::default()) < 0.1);
+    }
+
+    #[test]
+    fn mismatched_calibration_files_are_refused() {
+        let text = include_str!("../../models/confidence/calibration.json");
+        let mut v: serde_json::Value = serde_json::from_str(text).unwrap();
+        v["features"][0] = "something_else".into();
+        assert!(matches!(Calibration::from_json(&v.to_string()), Err(CalibrationError::Features { .. })));
+        let mut v: serde_json::Value = serde_json::from_str(text).unwrap();
+        v["weights"].as_array_mut().unwrap().pop();
+        assert!(matches!(Calibration::from_json(&v.to_string()), Err(CalibrationError::Weights { .. })));
+        let mut v: serde_json::Value = serde_json::from_str(text).unwrap();
+        v["version"] = 99.into();
+        assert!(matches!(Calibration::from_json(&v.to_string()), Err(CalibrationError::Version { .. })));
+        assert!(matches!(Calibration::from_json("{"), Err(CalibrationError::Json(_))));
+    }
+
+    #[test]
+    fn a_surface_continuing_past_the_model_is_clutter() {
+        // The model: a 10 x 10 mm patch of the plane z = 0.3 facing the camera; the scene: the
+        // same plane 30 x 30 mm (a larger part), then only the patch (the part alone).
+        let v = 0.001f32;
+        let grid = |half: i32| -> Vec<Point3<f32>> {
+            (-half..=half)
+                .flat_map(|i| (-half..=half).map(move |j| Point3::new(i as f32 * v, j as f32 * v, 0.0)))
+                .collect()
+        };
+        let samples = grid(5);
+        let normals = vec![Vector3::new(0.0, 0.0, -1.0); samples.len()];
+        let pose = Pose::translation(0.0, 0.0, 0.3);
+        let params = VerifyParams::for_voxel(v);
+        let scene_of = |half| {
+            let pts: Vec<Point3<f32>> = grid(half).iter().map(|p| Point3::new(p.x, p.y, 0.3)).collect();
+            let ns = vec![Vector3::new(0.0, 0.0, -1.0); pts.len()];
+            OrientedCloud::new(pts, ns)
+        };
+        let model = ModelSurface::new(&samples, &normals, Point3::origin(), 0.0075);
+        let big = surface_evidence(&model, &pose, &scene_of(15), &params);
+        let alone = surface_evidence(&model, &pose, &scene_of(5), &params);
+        let e = |surface| Evidence { surface, ..Evidence::default() };
+        let c = Calibration::embedded();
+        for s in [big, alone, SurfaceEvidence::default()] {
+            assert!(c.probability(&e(s)) <= c.bound_before_surface(&e(s)) + 1e-15);
+        }
+        assert_eq!((alone.explained, alone.clutter, alone.normals_agree), (121, 0, 121));
+        assert!(big.explained > 121, "points within tolerance past the edge are explained: {big:?}");
+        assert!(big.clutter > 40 && big.clutter_ratio() > 0.15, "{big:?}");
+    }
+}

@@ -1,0 +1,94 @@
+//! Bins a robot cell meets that the homogeneous bench bins do not: the target mixed with other
+//! parts (one a near miss of it: the same family in another size), and bins holding no copy of
+//! the model at all. Generated here with `focusreg synth` (built-in parts, seeds no other set
+//! uses) and registered with the default request, as a cell controller would send it.
+//!
+//! What a robot acts on is every returned pose, so the floors are on the pooled precision of
+//! the poses (from `bench`'s reliability report) and on the number of poses in empty bins.
+
+use std::path::Path;
+
+mod common;
+use common::focusreg_ok;
+
+/// Synthesises `scenes` bins of `target` with copies of `distractors` (6-12 of them) mixed in
+/// (`empty`: only the distractors), benches them with the default request and returns the
+/// bench summary's scores.
+fn bench(
+    dir: &Path,
+    name: &str,
+    target: &str,
+    distractors: &[&str],
+    empty: bool,
+    seed: u64,
+) -> serde_json::Value {
+    let set = dir.join(name);
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let mut args = vec!["synth".to_string(), "--mesh".into(), format!("builtin:{target}")];
+    for d in distractors {
+        args.extend(["--distractor".into(), format!("builtin:{d}")]);
+    }
+    args.extend(["--n-distractors-min", "6", "--n-distractors-max", "12", "--scenes", "3"].map(String::from));
+    args.extend(["--seed".into(), seed.to_string(), "--out".into(), s(&set)]);
+    if empty {
+        args.push("--empty".into());
+    } else {
+        args.extend(["--n-min", "5", "--n-max", "10"].map(String::from));
+    }
+    focusreg_ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let summary = dir.join(format!("{name}.json"));
+    let pred = dir.join(format!("{name}-pred"));
+    focusreg_ok(&["bench", "--set", &s(&set), "--pred-out", &s(&pred), "--json", &s(&summary)]);
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&summary).unwrap()).unwrap();
+    v["eval"].clone()
+}
+
+/// Pooled (poses, right, targets) at the returned confidences.
+fn pooled(eval: &serde_json::Value) -> (u64, u64, u64) {
+    let all = &eval["reliability"]["overall"];
+    let targets = eval["overall"]["targets"].as_u64().unwrap();
+    (all["poses"].as_u64().unwrap(), all["right"].as_u64().unwrap(), targets)
+}
+
+#[test]
+fn mixed_bins_give_no_poses_on_the_other_parts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut totals = (0, 0, 0);
+    for (name, target, others, seed) in [
+        ("gear", "gear_z20", ["gear_small", "washer"], 910_000),
+        ("nut", "nut_m12", ["nut_m20", "box"], 911_000),
+        ("tee", "tee", ["bracket", "cylinder"], 912_000),
+    ] {
+        let eval = bench(tmp.path(), name, target, &others, false, seed);
+        let (poses, right, targets) = pooled(&eval);
+        eprintln!("{name}: {right} of {poses} poses right, {targets} targets");
+        totals = (totals.0 + poses, totals.1 + right, totals.2 + targets);
+    }
+    let (poses, right, targets) = totals;
+    let precision = right as f64 / poses as f64;
+    let recall = right as f64 / targets as f64;
+    assert!(precision >= PRECISION_FLOOR, "pooled precision {precision:.3} ({right} of {poses})");
+    assert!(recall >= RECALL_FLOOR, "pooled recall {recall:.3} ({right} of {targets} targets)");
+}
+
+#[test]
+fn bins_without_the_model_get_no_poses() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Not yet here: a bin of M10x30 screws still gets M8x40 poses (BENCHMARKS section 13).
+    for (name, target, others, seed) in [
+        ("gear", "gear_z20", ["gear_small", "nut_m20"], 913_000),
+        ("nut", "nut_m12", ["nut_m20", "washer"], 915_000),
+    ] {
+        let eval = bench(tmp.path(), name, target, &others, true, seed);
+        let r = &eval["reliability"];
+        assert_eq!(r["empty_scenes"], 3, "{name}: {r}");
+        assert_eq!(r["poses_in_empty_scenes"], 0, "{name}: poses returned in bins without a {target}: {r}");
+    }
+}
+
+/// Below what the default request reaches on these seeds (41 of 44 poses right, 41 of 43
+/// targets found), and above the build before the calibrated verification, whose pooled
+/// precision on the mixed eval set was 67.6 % (BENCHMARKS section 13). The target,
+/// 99 %, is not reached yet.
+const PRECISION_FLOOR: f64 = 0.9;
+const RECALL_FLOOR: f64 = 0.85;
