@@ -292,12 +292,22 @@ fn read_ascii(
 ) -> Result<(), CloudError> {
     // Token position of each field's first value on a line.
     let mut column = Vec::with_capacity(h.fields.len());
-    let mut acc = 0;
+    let mut acc = 0usize;
     for f in &h.fields {
         column.push(acc);
-        acc += f.count;
+        acc = acc.saturating_add(f.count);
     }
     let columns = acc;
+    // Each value takes at least one digit and a separator: a COUNT beyond what the body could
+    // hold is a corrupt header, refused before the line buffer is sized by it.
+    let room = (bytes.len() - h.body) / 2 + 1;
+    if columns > room {
+        return Err(CloudError::header(
+            F,
+            h.body_line.saturating_sub(1),
+            format!("FIELDS and COUNT declare {columns} values per point; the data holds at most {room}"),
+        ));
+    }
     points.reserve(h.points.min((bytes.len() - h.body) / 6));
     let mut values = vec![0f32; columns];
     let mut lines = Lines::new(bytes, h.body, h.body_line);
@@ -544,6 +554,16 @@ mod tests {
             ("no DATA", b"VERSION .7\nFIELDS x y z\n".to_vec(), |e| {
                 matches!(e, CloudError::Header { line: 3, .. })
             }),
+            // A COUNT no body could hold once sized a 444 GB line buffer (found by fuzzing).
+            (
+                "ascii COUNT beyond the body",
+                format!(
+                    "{}1 2 3\n",
+                    header("x y z w", "4 4 4 4", "F F F F", "1 1 1 111111111111", 1, 1, "ascii")
+                )
+                .into_bytes(),
+                |e| matches!(e, CloudError::Header { .. }) && e.to_string().contains("values per point"),
+            ),
             ("unknown keyword", b"VERSION .7\nFIELD x y z\n".to_vec(), |e| {
                 matches!(e, CloudError::Header { line: 2, .. })
             }),
