@@ -26,21 +26,13 @@ import math
 import os
 import sys
 
-FEATURES = [
-    "consistency",
-    "coverage",
-    "outline_continuation",
-    "clutter",
-    "normal_agreement",
-    "heuristic",
-    "mean_residual",
-    "relief",
-]
 VERSION = 1
 
 
 def read_rows(paths):
-    xs, ys, sources = [], [], {}
+    """Feature rows, labels, row counts per file, and the feature names (taken from the data,
+    sorted; the build maps them to its own order and refuses a file whose names differ)."""
+    names, xs, ys, sources = None, [], [], {}
     for path in paths:
         n = 0
         with open(path) as f:
@@ -49,11 +41,15 @@ def read_rows(paths):
                 ev = row.get("evidence")
                 if row["outcome"] == "ignored" or not ev:
                     continue
-                xs.append([float(ev[k]) for k in FEATURES])
+                if names is None:
+                    names = sorted(ev)
+                elif sorted(ev) != names:
+                    sys.exit(f"{path}: features {sorted(ev)} differ from {names}")
+                xs.append([float(ev[k]) for k in names])
                 ys.append(1.0 if row["outcome"] == "hit" else 0.0)
                 n += 1
         sources[os.path.basename(path)] = n
-    return xs, ys, sources
+    return names, xs, ys, sources
 
 
 def solve(a, b):
@@ -79,7 +75,7 @@ def sigmoid(z):
 
 def fit(xs, ys, l2, iterations=50):
     """Ridge-penalised logistic regression (the bias is not penalised). Returns (w, b)."""
-    d = len(FEATURES)
+    d = len(xs[0])
     theta = [0.0] * (d + 1)  # weights..., bias
     for _ in range(iterations):
         grad = [0.0] * (d + 1)
@@ -124,7 +120,7 @@ def main():
     ap.add_argument("--out", required=True, help="calibration file to write")
     ap.add_argument("--l2", type=float, default=1e-2, help="ridge penalty on the weights")
     args = ap.parse_args()
-    xs, ys, sources = read_rows(args.features)
+    names, xs, ys, sources = read_rows(args.features)
     if not xs or sum(ys) == 0 or sum(ys) == len(ys):
         sys.exit("need both right and wrong poses to fit on")
     w, b = fit(xs, ys, args.l2)
@@ -132,7 +128,7 @@ def main():
     counts = ", ".join(f"{k}: {v}" for k, v in sources.items())
     doc = {
         "version": VERSION,
-        "features": FEATURES,
+        "features": names,
         "weights": [round(v, 6) for v in w],
         "bias": round(b, 6),
         "fitted_on": f"{len(ys)} poses, {int(sum(ys))} right ({counts}); train/fit_confidence.py --l2 {args.l2}",

@@ -59,8 +59,8 @@ pub fn estimate_normals_of(points: &[Point3<f32>], params: NormalParams, viewpoi
     estimate_normals(points, points, &index, params, viewpoint)
 }
 
-/// Normal (smallest-variance direction) and surface variation of a point set.
-pub fn pca_normal(pts: &[Point3<f32>]) -> (Vector3<f32>, f32) {
+/// Covariance of a point set about its mean (divided by the count).
+pub fn covariance(pts: &[Point3<f32>]) -> Matrix3<f64> {
     let n = pts.len() as f64;
     let mean: Vector3<f64> = pts.iter().map(|p| p.coords.cast::<f64>()).sum::<Vector3<f64>>() / n;
     let mut c = Matrix3::<f64>::zeros();
@@ -68,8 +68,12 @@ pub fn pca_normal(pts: &[Point3<f32>]) -> (Vector3<f32>, f32) {
         let d = p.coords.cast::<f64>() - mean;
         c += d * d.transpose();
     }
-    c /= n;
-    let (vals, v) = smallest_eigen(&c);
+    c / n
+}
+
+/// Normal (smallest-variance direction) and surface variation of a point set.
+pub fn pca_normal(pts: &[Point3<f32>]) -> (Vector3<f32>, f32) {
+    let (vals, v) = smallest_eigen(&covariance(pts));
     let sum = vals[0] + vals[1] + vals[2];
     let curv = if sum > 0.0 { (vals[0] / sum) as f32 } else { 0.0 };
     (v.cast::<f32>(), curv)

@@ -31,7 +31,7 @@ use crate::model::PreparedModel;
 use crate::pose::dedup::{Candidate, suppress_duplicates};
 use crate::pose::evidence::{Calibration, Evidence, ModelSurface, surface_evidence};
 use crate::pose::refine::refine;
-use crate::pose::verify::{VerifyParams, confidence, verify};
+use crate::pose::verify::{VerifyParams, verify};
 use crate::scene::{SceneData, prepare_scene};
 
 /// Request-level options.
@@ -328,24 +328,26 @@ impl Pipeline {
             job.deadline.check()?;
             let refined = refine(samples, normals, &target, h.pose, voxel);
             let (support, cells) = verify(samples, normals, &refined.pose, &scene.range, &vparams);
-            checked.push((confidence(&support, &vparams), refined.pose, support, cells));
+            checked.push((Evidence::scan_only(support, &vparams), refined.pose, cells));
         }
         // Stable: among equal scan scores the earlier hypothesis (the matcher's better) leads.
-        checked.sort_by(|a, b| b.0.total_cmp(&a.0));
+        checked.sort_by(|a, b| b.0.heuristic.total_cmp(&a.0.heuristic));
         let calibration = Calibration::embedded();
-        let surface_model = ModelSurface::new(samples, normals, model.center, model.radius);
+        // Indexed on first use: often no hypothesis of a proposal gets that far.
+        let mut surface_model = None;
         let mut best: Option<Candidate<Instance>> = None;
-        for (_, pose, support, cells) in checked.into_iter().take(SCENE_CHECKED_HYPOTHESES) {
-            let scan_only = Evidence::new(support, Default::default(), &vparams);
+        for (scan_only, pose, cells) in checked.into_iter().take(SCENE_CHECKED_HYPOTHESES) {
             if calibration.bound_before_surface(&scan_only) < job.min_confidence {
                 continue; // no scene around it could lift it to the minimum
             }
-            let surface = surface_evidence(&surface_model, &pose, &scene.fine, &vparams);
+            let surface_model = surface_model
+                .get_or_insert_with(|| ModelSurface::new(samples, normals, model.center, model.radius));
+            let surface = surface_evidence(surface_model, &pose, &scene.fine, &vparams);
             let evidence = Evidence { surface, ..scan_only };
             let conf = calibration.probability(&evidence);
             let center = pose * model.center;
-            let inst =
-                Instance { pose, confidence: conf, center, inlier_ratio: support.consistency(), evidence };
+            let inlier_ratio = evidence.support.consistency();
+            let inst = Instance { pose, confidence: conf, center, inlier_ratio, evidence };
             if best.as_ref().is_none_or(|b| conf > b.confidence) {
                 best = Some(Candidate { center, confidence: conf, cells, payload: inst });
             }
@@ -356,7 +358,8 @@ impl Pipeline {
 }
 
 /// Hypotheses per proposal, best by the scan test, that are also checked against the scene
-/// around them (that check costs a k-d tree of the posed model).
+/// around them (a nearest-sample query per scene point near the pose). The point-pair matcher
+/// gives three; a matcher giving more gets only its best three checked.
 const SCENE_CHECKED_HYPOTHESES: usize = 3;
 
 /// Runs the stages here: each job list in parallel on rayon's pool.

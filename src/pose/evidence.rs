@@ -138,8 +138,9 @@ pub struct Evidence {
 }
 
 impl Evidence {
-    pub fn new(support: Support, surface: SurfaceEvidence, params: &VerifyParams) -> Self {
-        Self { support, surface, heuristic: heuristic(&support, params) }
+    /// The evidence of the scan test alone, before the scene around the pose is looked at.
+    pub fn scan_only(support: Support, params: &VerifyParams) -> Self {
+        Self { support, surface: SurfaceEvidence::default(), heuristic: heuristic(&support, params) }
     }
 
     pub fn features(&self) -> [f64; FEATURES.len()] {
@@ -196,31 +197,38 @@ impl Calibration {
         &EMBEDDED
     }
 
-    /// Parses and checks a calibration file against this build's features.
+    /// Parses and checks a calibration file against this build's features. The file may list
+    /// them in any order (the fit script takes the names from the data it fits); the weights
+    /// are put into this build's order.
     pub fn from_json(text: &str) -> Result<Self, CalibrationError> {
         let c: Calibration = serde_json::from_str(text)?;
         if c.version != Self::VERSION {
             return Err(CalibrationError::Version { found: c.version, supported: Self::VERSION });
         }
-        if c.features.iter().map(String::as_str).ne(FEATURES) {
-            return Err(CalibrationError::Features {
-                found: c.features,
-                expected: FEATURES.iter().map(|s| s.to_string()).collect(),
-            });
-        }
-        if c.weights.len() != FEATURES.len()
+        if c.weights.len() != c.features.len()
             || !c.bias.is_finite()
             || c.weights.iter().any(|w| !w.is_finite())
         {
             return Err(CalibrationError::Weights { expected: FEATURES.len() });
         }
-        Ok(c)
+        let mut sorted: Vec<&str> = c.features.iter().map(String::as_str).collect();
+        sorted.sort_unstable();
+        let mut ours = FEATURES;
+        ours.sort_unstable();
+        if sorted != ours {
+            return Err(CalibrationError::Features {
+                found: c.features,
+                expected: FEATURES.iter().map(|s| s.to_string()).collect(),
+            });
+        }
+        let weight = |name: &str| c.features.iter().position(|f| f == name).map(|i| c.weights[i]);
+        let weights = FEATURES.iter().map(|f| weight(f).expect("same feature set")).collect();
+        Ok(Calibration { features: FEATURES.iter().map(|f| f.to_string()).collect(), weights, ..c })
     }
 
     /// P(pose is right) for this evidence.
     pub fn probability(&self, e: &Evidence) -> f64 {
-        let z = self.bias + self.weights.iter().zip(e.features()).map(|(w, f)| w * f).sum::<f64>();
-        1.0 / (1.0 + (-z).exp())
+        self.logistic(e.features())
     }
 
     /// The highest probability any scene-surface evidence could give a pose with this scan
@@ -230,6 +238,10 @@ impl Calibration {
         for k in SURFACE_FEATURES {
             f[k] = if self.weights[k] > 0.0 { 1.0 } else { 0.0 };
         }
+        self.logistic(f)
+    }
+
+    fn logistic(&self, f: [f64; FEATURES.len()]) -> f64 {
         let z = self.bias + self.weights.iter().zip(f).map(|(w, f)| w * f).sum::<f64>();
         1.0 / (1.0 + (-z).exp())
     }
@@ -262,6 +274,20 @@ mod tests {
         let (p, q) = (c.probability(&good), c.probability(&on_larger_part));
         assert!(p > 0.9 && q < 0.5, "good {p}, on a larger part {q}");
         assert!(c.probability(&Evidence::default()) < 0.1);
+    }
+
+    #[test]
+    fn surface_features_are_the_ones_surface_evidence_gives() {
+        assert_eq!(SURFACE_FEATURES.map(|k| FEATURES[k]), ["clutter", "normal_agreement"]);
+    }
+
+    #[test]
+    fn feature_order_in_the_file_does_not_matter() {
+        let text = include_str!("../../models/confidence/calibration.json");
+        let mut v: serde_json::Value = serde_json::from_str(text).unwrap();
+        v["features"].as_array_mut().unwrap().reverse();
+        v["weights"].as_array_mut().unwrap().reverse();
+        assert_eq!(&Calibration::from_json(&v.to_string()).unwrap(), Calibration::embedded());
     }
 
     #[test]

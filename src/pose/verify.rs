@@ -16,6 +16,7 @@ use nalgebra::{Point3, Vector3};
 use rustc_hash::FxHashMap;
 
 use crate::geometry::Pose;
+use crate::geometry::normals::{covariance, smallest_eigen};
 use crate::geometry::transform::{rotate_vectors, transform_points};
 use crate::scene::range_image::RangeImage;
 
@@ -147,14 +148,8 @@ pub fn verify(
 
 /// sqrt(smallest / largest eigenvalue) of the points' covariance (0 for coplanar points).
 fn relief(points: &[Point3<f32>]) -> f64 {
-    let n = points.len() as f64;
-    let mean = points.iter().fold(nalgebra::Vector3::<f64>::zeros(), |a, p| a + p.coords.cast::<f64>()) / n;
-    let cov = points.iter().fold(nalgebra::Matrix3::<f64>::zeros(), |a, p| {
-        let d = p.coords.cast::<f64>() - mean;
-        a + d * d.transpose()
-    }) / n;
-    let ev = nalgebra::SymmetricEigen::new(cov).eigenvalues;
-    let (lo, hi) = (ev.min().max(0.0), ev.max());
+    let (ev, _) = smallest_eigen(&covariance(points));
+    let (lo, hi) = (ev[0].max(0.0), ev[2]);
     if hi > 0.0 { (lo / hi).sqrt() } else { 0.0 }
 }
 
