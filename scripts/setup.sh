@@ -149,3 +149,19 @@ else
   echo "setup: installing openapi-spec-validator into .venv-tools"
   "$TOOLS/bin/pip" install -q --disable-pip-version-check "openapi-spec-validator==0.9.0"
 fi
+# The Python client (clients/python), built from this checkout's proto into its own venv:
+# tests/python_client.rs runs its example against a real server. Rebuilt when the proto or the
+# client changed since the last install.
+CLIENT="$ROOT/.venv-client"
+STAMP="$(cat "$ROOT/proto/focusreg/v1/registration.proto" "$ROOT"/clients/python/focusreg_client/*.py \
+  "$ROOT/clients/python/setup.py" "$ROOT/clients/python/pyproject.toml" | sha256sum | cut -d' ' -f1)"
+if [ -x "$CLIENT/bin/python" ] && [ "$(cat "$CLIENT/.stamp" 2>/dev/null)" = "$STAMP" ]; then
+  echo "setup: Python client present"
+else
+  echo "setup: installing the Python client (clients/python) into .venv-client"
+  rm -rf "$CLIENT" "$ROOT/clients/python/build"
+  python3 -m venv "$CLIENT"
+  "$CLIENT/bin/pip" install -q --disable-pip-version-check "$ROOT/clients/python"
+  rm -rf "$ROOT/clients/python/build" "$ROOT"/clients/python/*.egg-info
+  echo "$STAMP" > "$CLIENT/.stamp"
+fi

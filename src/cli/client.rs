@@ -38,6 +38,9 @@ enum ClientCommand {
         #[arg(long)]
         id: String,
         file: PathBuf,
+        /// Units of the file (`m`, `cm`, `mm` or `in`).
+        #[arg(long, default_value = "m")]
+        units: String,
         /// Wait until the model is ready (or failed).
         #[arg(long)]
         wait: bool,
@@ -54,6 +57,10 @@ enum ClientCommand {
         /// Deadline in milliseconds (sent as grpc-timeout).
         #[arg(long)]
         timeout_ms: Option<u64>,
+        #[command(flatten)]
+        frame: super::common::FrameArgs,
+        #[command(flatten)]
+        encoding: super::common::SceneArgs,
     },
     /// List the registry's models.
     List,
@@ -92,13 +99,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             })
             .max_decoding_message_size(256 << 20);
         match args.command {
-            ClientCommand::Upload { id, file, wait } => {
+            ClientCommand::Upload { id, file, units, wait } => {
                 let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
                 let format = file.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
                 let mut msgs = vec![proto::UploadModelChunk {
                     part: Some(upload_model_chunk::Part::Header(proto::UploadHeader {
                         id: id.clone(),
                         format,
+                        units,
                     })),
                 }];
                 msgs.extend(bytes.chunks(CHUNK).map(|c| proto::UploadModelChunk {
@@ -113,16 +121,48 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
                 println!("{}", serde_json::to_string_pretty(&info_json(&info))?);
             }
-            ClientCommand::Register { model, scene, max_instances, min_confidence, timeout_ms } => {
+            ClientCommand::Register {
+                model,
+                scene,
+                max_instances,
+                min_confidence,
+                timeout_ms,
+                frame,
+                encoding,
+            } => {
+                // Checked here as the server would, so that a typo fails before the upload.
+                frame.frame()?;
+                let numbers = |what: &str, v: &Option<String>| {
+                    focusreg::service::convert::numbers_by_name(what, v.as_deref().unwrap_or(""))
+                };
                 let bytes = std::fs::read(&scene).with_context(|| format!("reading {}", scene.display()))?;
                 let header = proto::RegisterHeader {
                     model_id: model,
-                    encoding: proto::SceneEncoding::File as i32,
+                    encoding: match encoding.encoding.as_str() {
+                        "file" => proto::SceneEncoding::File,
+                        "depth-png" => proto::SceneEncoding::DepthPng,
+                        "depth-f32" => proto::SceneEncoding::DepthF32,
+                        other => anyhow::bail!("--encoding {other}: file, depth-png or depth-f32"),
+                    } as i32,
                     options: Some(proto::RegisterOptions {
                         method: proto::Method::Unspecified as i32,
                         non_finite: proto::NonFinite::Unspecified as i32,
                         max_instances: max_instances.unwrap_or(0),
                         min_confidence,
+                        units: frame.units.clone(),
+                        camera_pose: numbers("camera_pose", &frame.camera_pose)?,
+                        roi: numbers("roi", &frame.roi)?,
+                        sort: frame.sort.clone(),
+                        depth: (!encoding.is_file())
+                            .then(|| {
+                                encoding.depth().map(|d| proto::DepthImage {
+                                    intrinsics: d.intrinsics,
+                                    depth_scale: d.depth_scale_m,
+                                    width: d.width,
+                                    height: d.height,
+                                })
+                            })
+                            .transpose()?,
                     }),
                 };
                 let mut msgs =
@@ -167,6 +207,7 @@ fn info_json(i: &proto::ModelInfo) -> serde_json::Value {
         "diameter_m": i.diameter_m, "voxel_size_m": i.voxel_size_m, "num_vertices": i.num_vertices,
         "num_faces": i.num_faces, "num_samples": i.num_samples, "feature_version": i.feature_version,
         "created": i.created, "pending_version": i.pending_version, "source_format": i.source_format,
+        "units": i.units,
     })
 }
 
@@ -175,10 +216,12 @@ fn response_json(r: &proto::RegisterResponse) -> serde_json::Value {
     serde_json::json!({
         "instances": r.instances.iter().map(|i| {
             let c = i.center.unwrap_or_default();
-            serde_json::json!({"pose": i.pose, "confidence": i.confidence, "center": [c.x, c.y, c.z], "inlier_ratio": i.inlier_ratio})
+            serde_json::json!({"pose": i.pose, "confidence": i.confidence, "center": [c.x, c.y, c.z], "inlier_ratio": i.inlier_ratio,
+                "visibility": i.visibility, "occlusion": i.occlusion})
         }).collect::<Vec<_>>(),
         "timing_ms": {"queue": t.queue_ms, "preprocess": t.preprocess_ms, "focus": t.focus_ms, "match": t.match_ms,
                       "refine": t.refine_ms, "total": t.total_ms},
-        "model_id": r.model_id, "model_version": r.model_version,
+        "model_id": r.model_id, "model_version": r.model_version, "frame": r.frame, "units": r.units,
+        "dropped_points": r.dropped_points, "outside_roi_points": r.outside_roi_points, "warnings": r.warnings,
     })
 }

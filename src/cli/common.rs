@@ -5,9 +5,14 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
+use focusreg::cloud::{NonFinite, PointCloud, Units};
 use focusreg::focus::proposal::ProposalParams;
 use focusreg::learned::{FocusNetwork, MatchNetwork};
 use focusreg::pipeline::{Loaded as Networks, Method, Pipeline, RegisterOptions, Resolved, resolve};
+use focusreg::scene::frame::{OutputFrame, PickOrder};
+use focusreg::service::convert::{
+    DepthParts, frame_from_parts, numbers_by_name, scene_by_encoding, sort_by_name,
+};
 
 /// The masks learned matching applies (`focusreg bench --match-masks`, the paper's
 /// dual-masking ablation).
@@ -28,6 +33,81 @@ pub fn product_method(s: &str) -> Result<Method, String> {
         Ok(m) if m.is_product() => Ok(m),
         Ok(m) => Err(format!("{m} is a research configuration, run by `focusreg bench --method {m}` only")),
         Err(e) => Err(e.to_string()),
+    }
+}
+
+/// Where the scene's numbers live and where the poses go: the same options as the service's
+/// `units`, `camera_pose`, `roi` and `sort`.
+#[derive(Args, Debug, Clone)]
+pub struct FrameArgs {
+    /// Units of the scene file's coordinates, of `--camera-pose`'s translation and of
+    /// `--roi` (`m`, `cm`, `mm` or `in`); poses and centers come back in them.
+    #[arg(long, default_value = "m")]
+    pub units: String,
+    /// Camera -> robot base, 16 comma-separated numbers, row-major: poses are then given in
+    /// the base frame.
+    #[arg(long, allow_hyphen_values = true)]
+    pub camera_pose: Option<String>,
+    /// Region of interest in the output frame: `xmin,ymin,zmin,xmax,ymax,zmax`, in `--units`.
+    #[arg(long, allow_hyphen_values = true)]
+    pub roi: Option<String>,
+    /// `confidence` (the default) or `height` (the part on top first).
+    #[arg(long, default_value = "confidence")]
+    pub sort: String,
+}
+
+impl FrameArgs {
+    /// The frame and the order, checked as the service checks them.
+    pub fn frame(&self) -> anyhow::Result<(OutputFrame, PickOrder)> {
+        let numbers = |what: &str, v: &Option<String>| numbers_by_name(what, v.as_deref().unwrap_or(""));
+        let frame = frame_from_parts(
+            &self.units,
+            &numbers("camera_pose", &self.camera_pose)?,
+            &numbers("roi", &self.roi)?,
+        )?;
+        Ok((frame, sort_by_name(&self.sort)?))
+    }
+}
+
+/// How the scene file is encoded: a point cloud file, or a depth image with its camera.
+#[derive(Args, Debug, Clone)]
+pub struct SceneArgs {
+    /// `file` (PLY / PCD / XYZ), `depth-png` (16-bit grey PNG of depth counts) or `depth-f32`
+    /// (raw little-endian float32 depths, with `--width` and `--height`).
+    #[arg(long, default_value = "file")]
+    pub encoding: String,
+    /// Depth images: `fx,fy,cx,cy` in pixels.
+    #[arg(long)]
+    pub intrinsics: Option<String>,
+    /// Depth images: metres per count (default 0.001, millimetre counts).
+    #[arg(long)]
+    pub depth_scale: Option<f64>,
+    /// `depth-f32`: the image's width and height in pixels.
+    #[arg(long)]
+    pub width: Option<u32>,
+    #[arg(long)]
+    pub height: Option<u32>,
+}
+
+impl SceneArgs {
+    pub fn depth(&self) -> anyhow::Result<DepthParts> {
+        Ok(DepthParts {
+            intrinsics: numbers_by_name("intrinsics", self.intrinsics.as_deref().unwrap_or(""))?,
+            depth_scale_m: self.depth_scale.unwrap_or(0.0),
+            width: self.width.unwrap_or(0),
+            height: self.height.unwrap_or(0),
+        })
+    }
+
+    pub fn is_file(&self) -> bool {
+        self.encoding == "file"
+    }
+
+    /// A depth image as points in `units` (files are read by path, format from the name).
+    pub fn read_depth(&self, path: &std::path::Path, units: Units) -> anyhow::Result<PointCloud> {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let input = scene_by_encoding(Some(&self.encoding), bytes.into(), &self.depth()?, units)?;
+        Ok(input.decode(usize::MAX, NonFinite::Drop)?.cloud)
     }
 }
 

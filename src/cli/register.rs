@@ -4,17 +4,23 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
-use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
+use focusreg::cloud::{ReadOptions, Shape, read_cloud, read_mesh};
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::Method;
 use focusreg::pipeline::overlay::write_overlay;
+use focusreg::scene::frame::scale_warnings;
+use focusreg::service::convert::units_by_name;
+use focusreg::service::registry::to_declared_units;
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
-    /// CAD model (STL, OBJ or PLY mesh, metres).
+    /// CAD model (STL, OBJ or PLY mesh).
     #[arg(long)]
     model: PathBuf,
-    /// Scene cloud (PLY, PCD, XYZ, ...; camera frame, metres).
+    /// Units of the model file (`m`, `cm`, `mm` or `in`).
+    #[arg(long, default_value = "m")]
+    model_units: String,
+    /// Scene cloud (PLY, PCD, XYZ, ...; camera frame, in `--units`).
     #[arg(long)]
     scene: PathBuf,
     /// Write the JSON result here instead of standard output.
@@ -29,27 +35,59 @@ pub struct Args {
     method: Method,
     #[command(flatten)]
     opts: super::common::RegisterArgs,
+    #[command(flatten)]
+    frame: super::common::FrameArgs,
+    #[command(flatten)]
+    encoding: super::common::SceneArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let read = ReadOptions::default();
+    let (frame, order) = args.frame.frame()?;
+    let model_units = units_by_name(&args.model_units)?;
     let mesh =
         read_mesh(&args.model, &read).with_context(|| format!("reading model {}", args.model.display()))?;
-    let model = PreparedModel::prepare(&mesh, &PrepareParams::default()).context("preparing the model")?;
-    let scan =
-        read_cloud(&args.scene, &read).with_context(|| format!("reading scene {}", args.scene.display()))?;
+    let Shape::Mesh(mesh) = to_declared_units(Shape::Mesh(mesh), model_units)? else {
+        unreachable!("units keep the kind of shape")
+    };
+    let model = PreparedModel::prepare(&mesh, &PrepareParams::default())
+        .context("preparing the model")?
+        .find_symmetries(&mesh);
+    let sent = if args.encoding.is_file() {
+        read_cloud(&args.scene, &read).with_context(|| format!("reading scene {}", args.scene.display()))?
+    } else {
+        args.encoding.read_depth(&args.scene, frame.units)?
+    };
+    let framed = frame.scene_in(sent);
+    anyhow::ensure!(
+        !framed.cloud.is_empty(),
+        "no scene point lies inside the roi ({} outside)",
+        framed.outside_roi
+    );
+    for w in scale_warnings(&framed.cloud, model.diameter, frame.units) {
+        eprintln!("warning: {w}");
+    }
+    let scan = framed.cloud;
     let loaded = args.opts.pipeline(args.method, super::common::Masks::Both)?;
     let model = std::sync::Arc::new(model);
     loaded.attach(&model)?;
     let options = loaded.options(&args.opts);
-    let result = loaded.pipeline.register(&scan, &model, &options)?;
+    let mut result = loaded.pipeline.register(&scan, &model, &options)?;
+    result.place_in(&frame, order, &model.symmetries);
     if let Some(p) = &args.overlay {
+        // Drawn as the JSON says: the returned poses, the scene and the model in the client's
+        // frame and units.
         let poses: Vec<_> = result.instances.iter().map(|i| i.pose).collect();
+        let mut samples = model.samples.clone();
+        focusreg::cloud::scale_cloud(&mut samples, (1.0 / frame.units.metres()) as f32);
         let file = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
-        write_overlay(file, &scan, &model.samples, &poses)
+        write_overlay(file, &frame.cloud_out(&scan), &samples, &poses)
             .with_context(|| format!("writing {}", p.display()))?;
     }
-    let json = serde_json::to_string_pretty(&result.to_prediction_file())?;
+    let mut file = result.to_prediction_file();
+    file.extra.insert("frame".into(), frame.name().into());
+    file.extra.insert("units".into(), frame.units.name().into());
+    let json = serde_json::to_string_pretty(&file)?;
     match args.out {
         Some(p) => std::fs::write(&p, json + "\n").with_context(|| format!("writing {}", p.display()))?,
         None => println!("{json}"),

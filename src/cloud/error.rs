@@ -49,6 +49,9 @@ pub enum CloudError {
     Unsupported { format: Format, what: String },
     #[error("{path}: holds a point cloud, not a mesh (no faces)")]
     NotAMesh { path: String },
+    /// A depth image that cannot be decoded or back-projected.
+    #[error("depth image: {0}")]
+    DepthImage(String),
 }
 
 fn empty_what(format: &Option<Format>) -> String {

@@ -7,6 +7,7 @@
 //! Readers never panic on bad input: every problem is a [`CloudError`] naming the format, the
 //! problem and, for text formats, the line.
 
+mod depth;
 mod detect;
 mod error;
 mod finite;
@@ -17,6 +18,7 @@ mod ply;
 mod scalar;
 mod stl;
 mod text;
+mod units;
 mod write_util;
 mod xyz;
 
@@ -29,12 +31,14 @@ mod test_data;
 
 use std::path::Path;
 
+pub use depth::{DepthCamera, DepthEncoding, DepthPoints, Intrinsics, depth_to_points, encode_png16};
 pub use detect::{Format, detect_format};
 pub use error::CloudError;
 use nalgebra::{Point3, Vector3};
 pub use pcd::PcdEncoding;
 pub use ply::PlyEncoding;
 pub use stl::StlEncoding;
+pub use units::{Units, UnknownUnits, scale_cloud, shape_to_metres};
 
 /// A set of points with optional per-point unit normals.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -39,7 +39,19 @@ pub fn pose_from_row_major(v: &[f64]) -> Result<Pose, PoseError> {
     if err > 1e-3 || m.determinant() < 0.0 {
         return Err(PoseError::NotRotation(err));
     }
-    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m));
+    // An orthonormal matrix is taken as it is (an iterative projection from the identity stops
+    // ~1e-7 short on half-turns, which would move a camera pose's composition that much);
+    // one merely close to a rotation is projected onto the nearest (polar factor of its SVD).
+    let r = if err <= 1e-12 {
+        Rotation3::from_matrix_unchecked(m)
+    } else {
+        let svd = m.svd(true, true);
+        let (u, v_t) = (svd.u.expect("u asked for"), svd.v_t.expect("v_t asked for"));
+        let mut d = Matrix3::identity();
+        d[(2, 2)] = (u * v_t).determinant().signum();
+        Rotation3::from_matrix_unchecked(u * d * v_t)
+    };
+    let rot = UnitQuaternion::from_rotation_matrix(&r);
     Ok(Isometry3::from_parts(Translation3::new(v[3], v[7], v[11]), rot))
 }
 

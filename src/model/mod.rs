@@ -14,7 +14,7 @@ use crate::geometry::voxel::voxel_downsample;
 
 /// Bumped whenever the content or meaning of [`PreparedModel`] changes, so that a model stored
 /// by an older build is recomputed instead of misread.
-pub const FEATURE_VERSION: u32 = 4;
+pub const FEATURE_VERSION: u32 = 5;
 
 /// How a model is prepared; the defaults follow the model's own size.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -91,6 +91,9 @@ pub struct PreparedModel {
     /// Samples at the PPF step (the points of the pair table).
     pub ppf_points: PointCloud,
     pub ppf: PpfTable,
+    /// Model-frame transforms under which the part looks the same (identity excluded), found
+    /// at upload ([`PreparedModel::find_symmetries`]); empty when none, or not searched.
+    pub symmetries: Vec<crate::geometry::Pose>,
     /// Identifies this preparation (a hash of its parameters and samples): the key under
     /// which the learned layer keeps each network's features of the model.
     pub fingerprint: u64,
@@ -183,8 +186,17 @@ impl PreparedModel {
             samples,
             ppf_points,
             ppf,
+            symmetries: Vec::new(),
             fingerprint,
         }
+    }
+
+    /// Searches the mesh's rotational symmetries (a second or two) and keeps them: the
+    /// service returns canonical poses of symmetric parts with them.
+    pub fn find_symmetries(mut self, mesh: &Mesh) -> Self {
+        let found = crate::geometry::symmetry::find_symmetries(mesh, &Default::default());
+        self.symmetries = found.transforms.into_iter().filter(|s| s.rotation.angle() > 1e-9).collect();
+        self
     }
 
     /// Smallest box extent: a bound on how close two instance centers can be.

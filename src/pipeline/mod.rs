@@ -30,6 +30,7 @@ use crate::matching::{Hypothesis, MatchError, Matcher};
 use crate::model::PreparedModel;
 use crate::pose::dedup::{Candidate, suppress_duplicates};
 use crate::pose::evidence::{Calibration, Evidence, ModelSurface, surface_evidence};
+use crate::pose::picking::{mutual_occlusion, visibility};
 use crate::pose::refine::refine;
 use crate::pose::verify::{VerifyParams, verify};
 use crate::scene::{SceneData, prepare_scene};
@@ -79,6 +80,10 @@ pub struct Instance {
     pub center: Point3<f64>,
     /// Supported share of the observable model surface.
     pub inlier_ratio: f64,
+    /// Share of the model's surface the scan supports (what of the part is seen).
+    pub visibility: f64,
+    /// Share of its camera-facing surface that other returned instances cover.
+    pub occlusion: f64,
     /// What verification found; `confidence` is the calibrated probability of it.
     pub evidence: Evidence,
 }
@@ -347,7 +352,16 @@ impl Pipeline {
             let conf = calibration.probability(&evidence);
             let center = pose * model.center;
             let inlier_ratio = evidence.support.consistency();
-            let inst = Instance { pose, confidence: conf, center, inlier_ratio, evidence };
+            let visibility = visibility(evidence.support.supported, samples.len());
+            let inst = Instance {
+                pose,
+                confidence: conf,
+                center,
+                inlier_ratio,
+                visibility,
+                occlusion: 0.0,
+                evidence,
+            };
             if best.as_ref().is_none_or(|b| conf > b.confidence) {
                 best = Some(Candidate { center, confidence: conf, cells, payload: inst });
             }
@@ -460,7 +474,14 @@ pub async fn register_staged<R: StageRunner>(
             runner.reduce(ReduceJob { full: Arc::clone(&full), model: Arc::clone(&model), found }).await?;
         timing.preprocess += ms_since(t);
     }
-    let instances = kept.into_iter().take(opts.max_instances).map(|c| c.payload).collect();
+    let mut instances: Vec<Instance> = kept.into_iter().take(opts.max_instances).map(|c| c.payload).collect();
+    let poses: Vec<Pose> = instances.iter().map(|i| i.pose).collect();
+    let normals = model.samples.normals.as_deref().unwrap_or_default();
+    for (i, o) in
+        instances.iter_mut().zip(mutual_occlusion(&poses, &model.samples.points, normals, model.voxel))
+    {
+        i.occlusion = o;
+    }
     timing.total = ms_since(t0);
     Ok(Registration { instances, centers: all_centers, timing })
 }

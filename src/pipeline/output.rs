@@ -17,6 +17,8 @@ use serde_json::{Map, Value as JsonValue};
 use super::{Registration, Timing};
 use crate::dataset::{DatasetError, read_json, write_json};
 use crate::geometry::transform::{Pose, PoseError, pose_from_row_major, pose_to_row_major};
+use crate::pose::canonical::canonical_pose;
+use crate::scene::frame::{OutputFrame, PickOrder};
 
 /// One predicted instance.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -100,6 +102,27 @@ impl Timing {
 }
 
 impl Registration {
+    /// Puts the poses and centers (camera frame, metres, as the stages make them) in the
+    /// client's frame and units, each pose the canonical one among those `symmetries` make
+    /// equivalent, in the order the client asked for (the stages' is by confidence).
+    pub fn place_in(&mut self, frame: &OutputFrame, order: PickOrder, symmetries: &[Pose]) {
+        let (up, across) = (frame.up(), nalgebra::Vector3::x());
+        for i in &mut self.instances {
+            // In the client's units: the symmetries (metres) are scaled there too.
+            let pose = frame.pose_out(&i.pose);
+            i.pose = if symmetries.is_empty() {
+                pose
+            } else {
+                let scaled: Vec<Pose> = symmetries.iter().map(|s| frame.scale_transform(s)).collect();
+                canonical_pose(&pose, &scaled, &up, &across)
+            };
+            i.center = frame.point_out(&i.center);
+        }
+        if order == PickOrder::Height {
+            self.instances.sort_by(|a, b| frame.height(&b.center).total_cmp(&frame.height(&a.center)));
+        }
+    }
+
     /// The result in the prediction-file format the evaluator reads.
     pub fn to_prediction_file(&self) -> PredictionFile {
         PredictionFile {
@@ -110,6 +133,8 @@ impl Registration {
                     let mut p = Prediction::new(&i.pose, i.confidence);
                     p.center = Some([i.center.x, i.center.y, i.center.z]);
                     p.inlier_ratio = Some(i.inlier_ratio);
+                    p.extra.insert("visibility".into(), serde_json::json!(i.visibility));
+                    p.extra.insert("occlusion".into(), serde_json::json!(i.occlusion));
                     p.extra.insert("evidence".into(), evidence_json(&i.evidence));
                     p
                 })

@@ -1,7 +1,9 @@
 //! From hypotheses to answers: refinement, verification against the scan and the scene around
 //! the pose, calibrated confidence and duplicate suppression.
 
+pub mod canonical;
 pub mod dedup;
 pub mod evidence;
+pub mod picking;
 pub mod refine;
 pub mod verify;

@@ -17,7 +17,7 @@ pub enum SceneError {
     /// always a file in millimetres.
     #[error(
         "the scene spans {extent:.1} m, {ratio:.0} times the model's diameter of {diameter:.3} m: \
-         units are metres; is the scene in millimetres (divide by 1000)?"
+         is the scene in millimetres (send it with units=mm)?"
     )]
     ImplausibleScale { extent: f64, diameter: f64, ratio: f64 },
     #[error(transparent)]

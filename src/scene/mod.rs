@@ -5,6 +5,7 @@
 
 pub mod background;
 pub mod error;
+pub mod frame;
 pub mod range_image;
 
 use std::sync::Arc;
@@ -93,19 +94,27 @@ pub const MAX_EXTENT_IN_DIAMETERS: f64 = 100.0;
 /// Refuses scenes whose size is implausible in metres for this model (a millimetre file gives
 /// a scene 1000 times too large, which would otherwise run for long and find nothing).
 fn check_scale(scan: &PointCloud, diameter: f64) -> Result<(), SceneError> {
-    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-    for p in &scan.points {
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k] as f64);
-            hi[k] = hi[k].max(p[k] as f64);
-        }
-    }
-    let extent = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt();
+    let extent = extent(&scan.points);
     let ratio = extent / diameter.max(f64::MIN_POSITIVE);
     if extent > MAX_PLAUSIBLE_EXTENT_M && ratio > MAX_EXTENT_IN_DIAMETERS {
         return Err(SceneError::ImplausibleScale { extent, diameter, ratio });
     }
     Ok(())
+}
+
+/// Bounding-box diagonal of `points` (0 for none).
+pub fn extent(points: &[Point3<f32>]) -> f64 {
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k] as f64);
+            hi[k] = hi[k].max(p[k] as f64);
+        }
+    }
+    if points.is_empty() {
+        return 0.0;
+    }
+    (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt()
 }
 
 /// Two returns closer than this (metres) are one return sent twice: a quarter voxel, at most

@@ -15,33 +15,47 @@ use super::info::{NetworkInfo, ServerInfo};
 use super::proto;
 use super::registry::{ModelStatus, ModelView};
 use super::scene_input::SceneInput;
-use crate::cloud::{Format, NonFinite};
+use crate::cloud::{DepthCamera, DepthEncoding, Format, Intrinsics, NonFinite, Units};
 use crate::geometry::transform::pose_to_row_major;
 use crate::pipeline::Method;
+use crate::scene::frame::{OutputFrame, PickOrder, Roi, camera_pose_from_slice};
 
 /// The options of a registration, whichever protocol carried them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CallOptions {
     pub max_instances: Option<usize>,
     pub min_confidence: Option<f64>,
+    /// A product method ([`Method::PRODUCT`]); `auto` is the best measured one this server has.
     pub method: Method,
+    /// Points with a NaN / infinite coordinate: dropped (and counted) or refused.
     pub non_finite: NonFinite,
+    /// The scene's units, the camera's pose in the base frame, the region of interest.
+    pub frame: OutputFrame,
+    pub sort: PickOrder,
 }
 
 impl CallOptions {
     /// The registration call of `scene` against `model_id` with these options.
     pub fn call(self, model_id: String, scene: SceneInput, deadline: Option<Instant>) -> RegisterCall {
-        RegisterCall {
-            model_id,
-            scene,
-            max_instances: self.max_instances,
-            min_confidence: self.min_confidence,
-            method: self.method,
-            non_finite: self.non_finite,
-            include_scene: false,
-            deadline,
-        }
+        RegisterCall { model_id, scene, options: self, include_scene: false, deadline }
     }
+}
+
+/// A frame from its parts as both protocols carry them: units by name, a camera pose of 16
+/// numbers and an ROI of 6 (each empty when absent).
+pub fn frame_from_parts(units: &str, camera_pose: &[f64], roi: &[f64]) -> Result<OutputFrame, ServiceError> {
+    let invalid = |e: String| ServiceError::InvalidArgument(e);
+    Ok(OutputFrame {
+        units: units_by_name(units)?,
+        camera_pose: (!camera_pose.is_empty())
+            .then(|| camera_pose_from_slice(camera_pose))
+            .transpose()
+            .map_err(|e| invalid(e.to_string()))?,
+        roi: (!roi.is_empty())
+            .then(|| Roi::from_slice(roi))
+            .transpose()
+            .map_err(|e| invalid(e.to_string()))?,
+    })
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -62,6 +76,27 @@ pub fn non_finite_by_name(name: &str) -> Result<NonFinite, ServiceError> {
     }
 }
 
+/// `?units=`: `m` (the default, also for an empty value), `cm`, `mm` or `in`.
+pub fn units_by_name(name: &str) -> Result<Units, ServiceError> {
+    name.parse::<Units>().map_err(|e| ServiceError::InvalidArgument(e.to_string()))
+}
+
+/// `?sort=`: `confidence` (the default) or `height`.
+pub fn sort_by_name(name: &str) -> Result<PickOrder, ServiceError> {
+    name.parse::<PickOrder>().map_err(ServiceError::InvalidArgument)
+}
+
+/// A list of numbers separated by commas (`?camera_pose=`, `?roi=`); empty for none.
+pub fn numbers_by_name(what: &str, text: &str) -> Result<Vec<f64>, ServiceError> {
+    if text.trim().is_empty() {
+        return Ok(Vec::new());
+    }
+    text.split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| ServiceError::InvalidArgument(format!("{what}: comma-separated numbers ({e})")))
+}
+
 /// `?format=` of an upload (an extension or format name); empty means detect.
 pub fn format_by_name(name: &str) -> Result<Option<Format>, ServiceError> {
     if name.is_empty() {
@@ -72,12 +107,64 @@ pub fn format_by_name(name: &str) -> Result<Option<Format>, ServiceError> {
     })
 }
 
-/// `?encoding=` of a scene: `file` (the default) or `xyz-f32`.
-pub fn scene_by_encoding(encoding: Option<&str>, bytes: Bytes) -> Result<SceneInput, ServiceError> {
+/// How a depth image becomes points, as both protocols carry it: `fx, fy, cx, cy`, metres
+/// per count (0: millimetre counts), and the size of a raw float image.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DepthParts {
+    pub intrinsics: Vec<f64>,
+    pub depth_scale_m: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// Millimetre counts: ROS `16UC1` and most 3D cameras' depth PNGs.
+pub const DEFAULT_DEPTH_SCALE_M: f64 = 0.001;
+
+/// A depth image scene (`png`: 16-bit PNG, else raw float32) whose points come out in `units`.
+pub fn depth_scene(
+    bytes: Bytes,
+    png: bool,
+    parts: &DepthParts,
+    units: Units,
+) -> Result<SceneInput, ServiceError> {
+    let invalid = ServiceError::InvalidArgument;
+    if parts.intrinsics.is_empty() {
+        return Err(invalid(
+            "a depth image needs the camera's intrinsics (HTTP intrinsics=fx,fy,cx,cy; gRPC RegisterOptions.depth)".into(),
+        ));
+    }
+    let intrinsics = Intrinsics::from_slice(&parts.intrinsics).map_err(|e| invalid(e.to_string()))?;
+    let scale_m = if parts.depth_scale_m == 0.0 { DEFAULT_DEPTH_SCALE_M } else { parts.depth_scale_m };
+    if !(scale_m.is_finite() && scale_m > 0.0) {
+        return Err(invalid(format!("depth_scale must be positive, got {scale_m}")));
+    }
+    let encoding = if png {
+        DepthEncoding::Png16
+    } else if parts.width == 0 || parts.height == 0 {
+        return Err(invalid("a float32 depth image needs its width and height".into()));
+    } else {
+        DepthEncoding::F32 { width: parts.width, height: parts.height }
+    };
+    let camera = DepthCamera { intrinsics, depth_scale: scale_m / units.metres() };
+    Ok(SceneInput::Depth { bytes, encoding, camera })
+}
+
+/// `?encoding=` of a scene: `file` (the default), `xyz-f32`, `depth-png` or `depth-f32` (these
+/// two with `depth`).
+pub fn scene_by_encoding(
+    encoding: Option<&str>,
+    bytes: Bytes,
+    depth: &DepthParts,
+    units: Units,
+) -> Result<SceneInput, ServiceError> {
     match encoding {
         None | Some("file") => Ok(SceneInput::File(bytes)),
         Some("xyz-f32") => Ok(SceneInput::XyzF32(bytes)),
-        Some(e) => Err(ServiceError::InvalidArgument(format!("unknown encoding {e:?} (file or xyz-f32)"))),
+        Some("depth-png") => depth_scene(bytes, true, depth, units),
+        Some("depth-f32") => depth_scene(bytes, false, depth, units),
+        Some(e) => Err(ServiceError::InvalidArgument(format!(
+            "unknown encoding {e:?} (file, xyz-f32, depth-png or depth-f32)"
+        ))),
     }
 }
 
@@ -136,21 +223,50 @@ pub fn options_from_proto(o: Option<proto::RegisterOptions>) -> Result<CallOptio
         min_confidence: o.min_confidence,
         method: method_from_proto(o.method)?,
         non_finite: non_finite_from_proto(o.non_finite)?,
+        frame: frame_from_parts(&o.units, &o.camera_pose, &o.roi)?,
+        sort: sort_by_name(&o.sort)?,
     })
 }
 
-pub fn scene_from_proto(scene: Option<proto::register_request::Scene>) -> Result<SceneInput, ServiceError> {
+/// The depth-image part of `RegisterOptions`.
+pub fn depth_parts(o: Option<&proto::RegisterOptions>) -> DepthParts {
+    let d = o.and_then(|o| o.depth.clone()).unwrap_or_default();
+    DepthParts { intrinsics: d.intrinsics, depth_scale_m: d.depth_scale, width: d.width, height: d.height }
+}
+
+/// The scene of a unary request; depth images are read with `options`' depth and units.
+pub fn scene_from_proto(
+    scene: Option<proto::register_request::Scene>,
+    options: Option<&proto::RegisterOptions>,
+    call: &CallOptions,
+) -> Result<SceneInput, ServiceError> {
+    use proto::register_request::Scene;
     match scene {
-        Some(proto::register_request::Scene::XyzF32(b)) => Ok(SceneInput::XyzF32(b)),
-        Some(proto::register_request::Scene::File(b)) => Ok(SceneInput::File(b)),
-        None => Err(ServiceError::InvalidArgument("no scene: set xyz_f32 or file".into())),
+        Some(Scene::XyzF32(b)) => Ok(SceneInput::XyzF32(b)),
+        Some(Scene::File(b)) => Ok(SceneInput::File(b)),
+        Some(Scene::DepthPng(b)) => depth_scene(b, true, &depth_parts(options), call.frame.units),
+        Some(Scene::DepthF32(b)) => depth_scene(b, false, &depth_parts(options), call.frame.units),
+        None => {
+            Err(ServiceError::InvalidArgument("no scene: set xyz_f32, file, depth_png or depth_f32".into()))
+        }
     }
 }
 
-pub fn streamed_scene(encoding: i32, data: Bytes) -> Result<SceneInput, ServiceError> {
+pub fn streamed_scene(
+    encoding: i32,
+    data: Bytes,
+    options: Option<&proto::RegisterOptions>,
+    call: &CallOptions,
+) -> Result<SceneInput, ServiceError> {
     match proto::SceneEncoding::try_from(encoding) {
         Ok(proto::SceneEncoding::Unspecified | proto::SceneEncoding::XyzF32) => Ok(SceneInput::XyzF32(data)),
         Ok(proto::SceneEncoding::File) => Ok(SceneInput::File(data)),
+        Ok(proto::SceneEncoding::DepthPng) => {
+            depth_scene(data, true, &depth_parts(options), call.frame.units)
+        }
+        Ok(proto::SceneEncoding::DepthF32) => {
+            depth_scene(data, false, &depth_parts(options), call.frame.units)
+        }
         Err(_) => Err(ServiceError::InvalidArgument(format!("unknown encoding {encoding}"))),
     }
 }
@@ -172,6 +288,8 @@ pub fn register_response(r: &RegisterReply) -> proto::RegisterResponse {
                     confidence: i.confidence,
                     center: Some(proto::Vec3 { x: i.center.x, y: i.center.y, z: i.center.z }),
                     inlier_ratio: i.inlier_ratio,
+                    visibility: i.visibility,
+                    occlusion: i.occlusion,
                 }
             })
             .collect(),
@@ -187,6 +305,10 @@ pub fn register_response(r: &RegisterReply) -> proto::RegisterResponse {
         model_version: r.model_version,
         method: method_to_proto(r.method).unwrap_or(proto::Method::Unspecified) as i32,
         dropped_points: r.dropped_points as u64,
+        outside_roi_points: r.outside_roi as u64,
+        frame: r.frame.name().to_string(),
+        units: r.frame.units.name().to_string(),
+        warnings: r.warnings.clone(),
     }
 }
 
@@ -213,6 +335,8 @@ pub fn model_info(v: &ModelView) -> proto::ModelInfo {
         created: v.created.clone(),
         pending_version: v.pending_version,
         source_format: v.source_format.clone(),
+        units: v.units.name().to_string(),
+        symmetries: v.symmetries.iter().map(|m| proto::Transform { matrix: m.clone() }).collect(),
     }
 }
 
@@ -263,6 +387,10 @@ pub struct InstanceJson {
     pub confidence: f64,
     pub center: [f64; 3],
     pub inlier_ratio: f64,
+    /// Share of the whole model surface the scan supports (what of the part is seen).
+    pub visibility: f64,
+    /// Share of its camera-facing surface that other returned instances cover.
+    pub occlusion: f64,
 }
 
 /// A registration result: the CLI's JSON plus the model, the method that ran and what was
@@ -278,6 +406,15 @@ pub struct RegisterJson {
     pub method: String,
     /// Scene points dropped for a NaN / infinite coordinate (`non_finite=drop`).
     pub dropped_points: usize,
+    /// Scene points outside the `roi`.
+    pub outside_roi_points: usize,
+    /// The frame of the poses: `camera`, or `base` when a `camera_pose` was given.
+    pub frame: String,
+    /// Units of the returned translations and centers (the scene's).
+    pub units: String,
+    /// What the client should know about its input (e.g. a scene whose size does not fit
+    /// the model's: most often a units mistake).
+    pub warnings: Vec<String>,
 }
 
 impl From<&RegisterReply> for RegisterJson {
@@ -292,6 +429,8 @@ impl From<&RegisterReply> for RegisterJson {
                     confidence: i.confidence,
                     center: [i.center.x, i.center.y, i.center.z],
                     inlier_ratio: i.inlier_ratio,
+                    visibility: i.visibility,
+                    occlusion: i.occlusion,
                 })
                 .collect(),
             timing_ms: r.registration.timing.as_map(),
@@ -299,6 +438,10 @@ impl From<&RegisterReply> for RegisterJson {
             model_version: r.model_version,
             method: r.method.name().to_string(),
             dropped_points: r.dropped_points,
+            outside_roi_points: r.outside_roi,
+            frame: r.frame.name().to_string(),
+            units: r.frame.units.name().to_string(),
+            warnings: r.warnings.clone(),
         }
     }
 }
@@ -340,10 +483,58 @@ mod tests {
         assert_eq!(non_finite_from_proto(0).unwrap(), NonFinite::Drop);
         assert!(format_by_name("").unwrap().is_none());
         assert!(format_by_name("docx").is_err());
-        assert!(matches!(scene_by_encoding(Some("xyz-f32"), Bytes::new()), Ok(SceneInput::XyzF32(_))));
-        assert!(scene_by_encoding(Some("png"), Bytes::new()).is_err());
+        let none = DepthParts::default();
+        let m = Units::M;
+        assert!(matches!(
+            scene_by_encoding(Some("xyz-f32"), Bytes::new(), &none, m),
+            Ok(SceneInput::XyzF32(_))
+        ));
+        assert!(scene_by_encoding(Some("png"), Bytes::new(), &none, m).is_err());
+        // Depth images need intrinsics, raw ones a size; millimetre counts by default.
+        let e = scene_by_encoding(Some("depth-png"), Bytes::new(), &none, m).unwrap_err();
+        assert!(e.to_string().contains("intrinsics"), "{e}");
+        let k = DepthParts { intrinsics: vec![500.0, 500.0, 320.0, 240.0], ..Default::default() };
+        assert!(
+            scene_by_encoding(Some("depth-f32"), Bytes::new(), &k, m)
+                .unwrap_err()
+                .to_string()
+                .contains("width")
+        );
+        match scene_by_encoding(Some("depth-png"), Bytes::new(), &k, Units::Mm).unwrap() {
+            SceneInput::Depth { camera, encoding: DepthEncoding::Png16, .. } => {
+                assert!((camera.depth_scale - 1.0).abs() < 1e-12, "mm counts in mm: {}", camera.depth_scale)
+            }
+            other => panic!("{other:?}"),
+        }
+        let negative = DepthParts { depth_scale_m: -1.0, ..k };
+        assert!(scene_by_encoding(Some("depth-png"), Bytes::new(), &negative, m).is_err());
         assert!(timeout_header(Some(b" 250 ")).unwrap().is_some());
         assert!(timeout_header(Some(b"-1")).is_err());
         assert!(method_by_name("cascade").is_ok() && method_by_name("neural").is_err());
+        assert_eq!(units_by_name("").unwrap(), Units::M);
+        assert!(units_by_name("feet").is_err());
+        assert_eq!(numbers_by_name("roi", "1, 2,3").unwrap(), vec![1.0, 2.0, 3.0]);
+        assert!(numbers_by_name("roi", "1,x").unwrap_err().to_string().starts_with("roi"));
+        assert!(numbers_by_name("roi", "").unwrap().is_empty());
+        assert!(sort_by_name("height").is_ok() && sort_by_name("size").is_err());
+    }
+
+    #[test]
+    fn frames_are_built_from_both_protocols_parts_and_bad_ones_refused() {
+        let mut identity = [0.0; 16];
+        for i in 0..4 {
+            identity[5 * i] = 1.0;
+        }
+        let f = frame_from_parts("mm", &identity, &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0]).unwrap();
+        assert_eq!((f.units, f.name(), f.roi.is_some()), (Units::Mm, "base", true));
+        assert_eq!(frame_from_parts("", &[], &[]).unwrap(), OutputFrame::default());
+        for (u, c, r) in
+            [("yd", &[][..], &[][..]), ("", &[1.0; 3][..], &[][..]), ("", &[][..], &[1.0; 6][..])]
+        {
+            assert!(
+                matches!(frame_from_parts(u, c, r), Err(ServiceError::InvalidArgument(_))),
+                "{u} {c:?} {r:?}"
+            );
+        }
     }
 }

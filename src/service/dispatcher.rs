@@ -14,19 +14,21 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot, watch};
 
+use super::convert::CallOptions;
 use super::error::ServiceError;
 use super::executor::{Done, Executor, Lane, Reply};
 use super::info::ServerInfo;
 use super::metrics;
 use super::registry::{ModelView, Registry};
 use super::scene_input::{DecodedScene, SceneInput};
-use crate::cloud::{Format, NonFinite, PointCloud};
+use crate::cloud::{Format, NonFinite, PointCloud, Units};
 use crate::deadline::Deadline;
 use crate::model::PreparedModel;
 use crate::pipeline::{
     FocusJob, FocusOutput, MatchJob, MatchOutcome, Method, Pipeline, ReduceJob, RegisterOptions,
     Registration, Resolved, StageRunner, register_staged, resolve,
 };
+use crate::scene::frame::{OutputFrame, PickOrder, scale_warnings};
 use crate::scene::{SceneData, prepare_scene};
 
 /// What the health endpoints report.
@@ -44,12 +46,7 @@ pub enum Health {
 pub struct RegisterCall {
     pub model_id: String,
     pub scene: SceneInput,
-    pub max_instances: Option<usize>,
-    pub min_confidence: Option<f64>,
-    /// A product method ([`Method::PRODUCT`]); `auto` is the best measured one this server has.
-    pub method: Method,
-    /// Points with a NaN / infinite coordinate: dropped (and counted) or refused.
-    pub non_finite: NonFinite,
+    pub options: CallOptions,
     /// Also return the decoded scene (the viewer draws it).
     pub include_scene: bool,
     /// Absolute deadline; `None` uses the configured default.
@@ -66,7 +63,15 @@ pub struct RegisterReply {
     pub model_version: u64,
     /// Scene points dropped for a NaN / infinite coordinate.
     pub dropped_points: usize,
-    /// The decoded scene, when asked for.
+    /// Scene points outside the region of interest.
+    pub outside_roi: usize,
+    /// The frame and units of the poses (the request's).
+    pub frame: OutputFrame,
+    pub sort: PickOrder,
+    /// What the client should know about its input (a scene whose size does not fit the
+    /// model's, most often a units mistake).
+    pub warnings: Vec<String>,
+    /// The scene as the poses see it (output frame, units, ROI applied), when asked for.
     pub scene: Option<Arc<PointCloud>>,
 }
 
@@ -205,11 +210,12 @@ impl Dispatcher {
             crate::learned::session_pool::arm_injected_panic();
         }
         let served = self.registry.get_ready(&call.model_id)?;
-        let resolved = self.resolve(call.method)?;
+        let asked = call.options;
+        let resolved = self.resolve(asked.method)?;
         let defaults = &self.config.defaults;
         let opts = RegisterOptions {
-            max_instances: call.max_instances.filter(|&n| n > 0).unwrap_or(defaults.max_instances),
-            min_confidence: call.min_confidence.unwrap_or(defaults.min_confidence),
+            max_instances: asked.max_instances.filter(|&n| n > 0).unwrap_or(defaults.max_instances),
+            min_confidence: asked.min_confidence.unwrap_or(defaults.min_confidence),
             focus: resolved.stages.focus,
             matching: resolved.stages.matching,
             deadline,
@@ -222,20 +228,38 @@ impl Dispatcher {
             )));
         }
         let t0 = Instant::now();
-        let (max_points, non_finite, remove_planes) =
-            (self.config.max_scene_points, call.non_finite, opts.remove_planes);
+        let (max_points, non_finite, remove_planes, frame) =
+            (self.config.max_scene_points, asked.non_finite, opts.remove_planes, asked.frame);
         let (input, model, include_scene) = (call.scene, Arc::clone(&served.model), call.include_scene);
-        let (scene, dropped_points, cloud) = runner
+        let (scene, framed, warnings) = runner
             .run(Lane::Scene, move || {
                 let decoded = input.decode(max_points, non_finite)?;
-                let scene = prepare_scene(&decoded.cloud, &model, remove_planes, deadline)
-                    .map_err(crate::pipeline::PipelineError::from)?;
-                Ok((Arc::new(scene), decoded.dropped_points, include_scene.then(|| Arc::new(decoded.cloud))))
+                let framed = frame.scene_in(decoded.cloud);
+                if framed.cloud.is_empty() {
+                    return Err(ServiceError::InvalidArgument(format!(
+                        "no scene point lies inside the roi ({} outside)",
+                        framed.outside_roi
+                    )));
+                }
+                let warnings = scale_warnings(&framed.cloud, model.diameter, frame.units);
+                let scene = prepare_scene(&framed.cloud, &model, remove_planes, deadline).map_err(|e| {
+                    // A scene too small to prepare is most often one in other units: say so.
+                    match ServiceError::from(crate::pipeline::PipelineError::from(e)) {
+                        ServiceError::InvalidArgument(m) if !warnings.is_empty() => {
+                            ServiceError::InvalidArgument(format!("{m} ({})", warnings.join("; ")))
+                        }
+                        other => other,
+                    }
+                })?;
+                let cloud = include_scene.then(|| Arc::new(frame.cloud_out(&framed.cloud)));
+                Ok((Arc::new(scene), (decoded.dropped_points, framed.outside_roi, cloud), warnings))
             })
             .await?;
+        let (dropped_points, outside_roi, cloud) = framed;
         let prepare_ms = t0.elapsed().as_secs_f64() * 1e3;
         let mut registration = register_staged(&runner, scene, Arc::clone(&served.model), &opts).await?;
         runner.account(&mut registration, prepare_ms);
+        registration.place_in(&frame, asked.sort, &served.model.symmetries);
         metrics::instances_returned(registration.instances.len());
         tracing::info!(
             instances = registration.instances.len(),
@@ -250,6 +274,10 @@ impl Dispatcher {
             model_id: call.model_id,
             model_version: served.meta.version,
             dropped_points,
+            outside_roi,
+            frame,
+            sort: asked.sort,
+            warnings,
             scene: cloud,
         })
     }
@@ -275,6 +303,7 @@ impl Dispatcher {
         id: String,
         bytes: bytes::Bytes,
         format: Option<Format>,
+        units: Units,
         deadline: Option<Instant>,
     ) -> Result<ModelView, ServiceError> {
         let admitted = self.admit()?;
@@ -290,7 +319,7 @@ impl Dispatcher {
                 let _ = tx.send(Err(ServiceError::DeadlineExceeded("before the upload was decoded".into())));
                 return;
             }
-            match registry.begin_upload(&id, &bytes, format) {
+            match registry.begin_upload(&id, &bytes, format, units) {
                 Ok((view, task)) => {
                     publish_model_counts(&registry);
                     let _ = tx.send(Ok(view));
@@ -551,7 +580,12 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let dispatcher = dispatcher(dir.path());
         // Polled once (the work starts), then dropped: the client went away.
-        assert!(dispatcher.upload_model("nut".into(), nut_stl().into(), None, None).now_or_never().is_none());
+        assert!(
+            dispatcher
+                .upload_model("nut".into(), nut_stl().into(), None, Units::M, None)
+                .now_or_never()
+                .is_none()
+        );
         let t0 = Instant::now();
         loop {
             match dispatcher.get_model("nut").map(|v| v.status) {
@@ -578,7 +612,7 @@ mod tests {
             Err(ServiceError::DeadlineExceeded(_))
         ));
         assert!(matches!(
-            d.upload_model("nut".into(), nut_stl().into(), None, past).await,
+            d.upload_model("nut".into(), nut_stl().into(), None, Units::M, past).await,
             Err(ServiceError::DeadlineExceeded(_))
         ));
         // Every admission permit taken: decoding and uploads are refused like registrations.
@@ -588,7 +622,7 @@ mod tests {
             Err(ServiceError::Overloaded { .. })
         ));
         assert!(matches!(
-            d.upload_model("nut".into(), nut_stl().into(), None, None).await,
+            d.upload_model("nut".into(), nut_stl().into(), None, Units::M, None).await,
             Err(ServiceError::Overloaded { .. })
         ));
         drop(held);

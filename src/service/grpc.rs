@@ -12,7 +12,7 @@ use tonic::{Request, Response, Status, Streaming};
 use super::auth::{ApiKeys, Role};
 use super::convert::{
     format_by_name, model_info, options_from_proto, register_response, scene_from_proto, server_info,
-    streamed_scene,
+    streamed_scene, units_by_name,
 };
 use super::dispatcher::Dispatcher;
 use super::error::{KIND_HEADER, ServiceError};
@@ -265,7 +265,9 @@ impl RegistrationService for GrpcApi {
     ) -> Result<Response<proto::RegisterResponse>, Status> {
         let deadline = deadline_of(&req);
         let m = req.into_inner();
-        let call = options_from_proto(m.options)?.call(m.model_id, scene_from_proto(m.scene)?, deadline);
+        let options = options_from_proto(m.options.clone())?;
+        let scene = scene_from_proto(m.scene, m.options.as_ref(), &options)?;
+        let call = options.call(m.model_id, scene, deadline);
         let reply = self.dispatcher.register(call).await?;
         Ok(Response::new(register_response(&reply)))
     }
@@ -288,8 +290,9 @@ impl RegistrationService for GrpcApi {
             },
         )
         .await?;
-        let scene = streamed_scene(header.encoding, data)?;
-        let call = options_from_proto(header.options)?.call(header.model_id, scene, deadline);
+        let options = options_from_proto(header.options.clone())?;
+        let scene = streamed_scene(header.encoding, data, header.options.as_ref(), &options)?;
+        let call = options.call(header.model_id, scene, deadline);
         let reply = self.dispatcher.register(call).await?;
         Ok(Response::new(register_response(&reply)))
     }
@@ -337,7 +340,8 @@ impl RegistrationService for GrpcApi {
         )
         .await?;
         let format = format_by_name(&header.format)?;
-        let v = self.dispatcher.upload_model(header.id, data, format, deadline).await?;
+        let units = units_by_name(&header.units)?;
+        let v = self.dispatcher.upload_model(header.id, data, format, units, deadline).await?;
         Ok(Response::new(model_info(&v)))
     }
 

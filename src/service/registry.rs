@@ -22,7 +22,8 @@ use arc_swap::ArcSwap;
 
 use super::error::ServiceError;
 use super::store::{ModelStore, StoreError, StoredState, VersionMeta, now_rfc3339};
-use crate::cloud::{Format, ReadOptions, Shape, read_bytes};
+use crate::cloud::{Format, ReadOptions, Shape, Units, read_bytes, shape_to_metres};
+use crate::geometry::transform::pose_to_row_major;
 use crate::learned::ModelBranch;
 use crate::model::store::{ModelFileError, decode, encode};
 use crate::model::{FEATURE_VERSION, PrepareParams, PreparedModel};
@@ -60,6 +61,39 @@ pub fn decode_upload(
     let shape = read_bytes(bytes, format, &limits.read_options())?;
     let detected = crate::cloud::detect_format(bytes, format)?;
     Ok((shape, detected))
+}
+
+/// Smallest and largest part diameter (bounding-box diagonal, metres) the registry accepts:
+/// anything outside is a file in other units than declared.
+pub const PART_DIAMETER_M: std::ops::RangeInclusive<f64> = 0.001..=5.0;
+
+/// A decoded upload in metres, refused when its size is implausible in its declared units,
+/// with the units that would make it plausible.
+pub fn to_declared_units(shape: Shape, units: Units) -> Result<Shape, ServiceError> {
+    let shape = shape_to_metres(shape, units);
+    let points = match &shape {
+        Shape::Mesh(m) => &m.vertices,
+        Shape::Cloud(c) => &c.points,
+    };
+    let diameter = crate::scene::extent(points);
+    if !PART_DIAMETER_M.contains(&diameter) {
+        let number = diameter / units.metres();
+        let likely = Units::likely_for_part(number);
+        let hint = if likely == units {
+            String::new()
+        } else {
+            format!(
+                "; in {likely} it would be {:.3} m: upload it with units={likely}",
+                number * likely.metres()
+            )
+        };
+        return Err(ServiceError::InvalidArgument(format!(
+            "the model spans {number:.4} {units} ({diameter:.4} m), outside the {} mm - {} m a part may span{hint}",
+            PART_DIAMETER_M.start() * 1e3,
+            PART_DIAMETER_M.end()
+        )));
+    }
+    Ok(shape)
 }
 
 /// The served version of a model.
@@ -125,6 +159,13 @@ pub struct ModelView {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub pending_version: Option<u64>,
     pub source_format: String,
+    /// Units the file was uploaded in: `m`, `cm`, `mm` or `in` (features and poses work in
+    /// metres inside).
+    #[schema(value_type = String)]
+    pub units: Units,
+    /// Model-frame transforms (16 numbers, row-major, metres) under which the part looks the
+    /// same, found at upload; poses are returned as the canonical one of each such set.
+    pub symmetries: Vec<Vec<f64>>,
 }
 
 /// Features to compute for a stored version.
@@ -277,6 +318,7 @@ impl Registry {
         match self.store.load_source(meta).map_err(|e| e.to_string()).and_then(|bytes| {
             read_bytes(&bytes, Format::from_extension(&meta.source_format), &self.read_options())
                 .map_err(|e| e.to_string())
+                .and_then(|shape| to_declared_units(shape, meta.units).map_err(|e| e.to_string()))
         }) {
             Ok(shape) => Ok(PrepareTask { meta: meta.clone(), source: Arc::new(shape), token }),
             Err(reason) => {
@@ -306,9 +348,11 @@ impl Registry {
         id: &str,
         bytes: &[u8],
         format: Option<Format>,
+        units: Units,
     ) -> Result<(ModelView, PrepareTask), ServiceError> {
         validate_id(id)?;
         let (shape, detected) = decode_upload(bytes, format, &self.limits)?;
+        let shape = to_declared_units(shape, units)?;
         let (num_vertices, num_faces) = match &shape {
             Shape::Mesh(m) => (m.vertices.len() as u64, m.faces.len() as u64),
             Shape::Cloud(c) => (c.len() as u64, 0),
@@ -351,6 +395,7 @@ impl Registry {
             version,
             created: now_rfc3339(),
             source_format: detected.extension().to_string(),
+            units,
             source_bytes: bytes.len() as u64,
             source_crc32: crc32fast::hash(bytes),
             num_vertices,
@@ -399,7 +444,9 @@ impl Registry {
         // A panic while preparing (a bug on some input) fails this version, not the process,
         // and never leaves it pending for ever.
         let prepared = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match &*source {
-            Shape::Mesh(m) => PreparedModel::prepare(m, &self.params).map_err(|e| e.to_string()),
+            Shape::Mesh(m) => PreparedModel::prepare(m, &self.params)
+                .map(|p| p.find_symmetries(m))
+                .map_err(|e| e.to_string()),
             Shape::Cloud(c) => PreparedModel::prepare_cloud(c, &self.params).map_err(|e| e.to_string()),
         }))
         .unwrap_or_else(|_| Err("internal error: model preparation panicked".into()));
@@ -666,6 +713,10 @@ fn view_of(id: &str, r: &Record) -> ModelView {
         created: shown.created.clone(),
         pending_version: (r.newest.version != shown.version).then_some(r.newest.version),
         source_format: shown.source_format.clone(),
+        units: shown.units,
+        symmetries: model
+            .map(|m| m.symmetries.iter().map(|s| pose_to_row_major(s).to_vec()).collect())
+            .unwrap_or_default(),
     }
 }
 
@@ -694,16 +745,19 @@ mod tests {
         };
         let (reg, tasks) = open().unwrap();
         assert!(tasks.is_empty());
-        let (view, task) = reg.begin_upload("nut", &stl("nut"), None).unwrap();
+        let (view, task) = reg.begin_upload("nut", &stl("nut"), None, Units::M).unwrap();
         assert_eq!((view.version, view.status.name(), view.source_format.as_str()), (1, "pending", "stl"));
         assert!(matches!(reg.get_ready("nut"), Err(ServiceError::NotReady { .. })));
         // A second upload while the first is pending conflicts.
-        assert!(matches!(reg.begin_upload("nut", &stl("nut"), None), Err(ServiceError::AlreadyExists(_))));
+        assert!(matches!(
+            reg.begin_upload("nut", &stl("nut"), None, Units::M),
+            Err(ServiceError::AlreadyExists(_))
+        ));
         reg.complete(task);
         let v1 = reg.get_ready("nut").unwrap();
         assert_eq!(v1.meta.version, 1);
         // Re-upload: version 2 pending while version 1 keeps serving.
-        let (view, task) = reg.begin_upload("nut", &stl("tee"), None).unwrap();
+        let (view, task) = reg.begin_upload("nut", &stl("tee"), None, Units::M).unwrap();
         assert_eq!((view.version, view.pending_version, view.status.name()), (1, Some(2), "ready"));
         assert_eq!(reg.get_ready("nut").unwrap().meta.version, 1);
         reg.complete(task);
@@ -729,21 +783,27 @@ mod tests {
                 .unwrap();
         for bad in ["", "../x", "a/b", ".hidden", &"x".repeat(65)] {
             assert!(
-                matches!(reg.begin_upload(bad, &stl("nut"), None), Err(ServiceError::InvalidArgument(_))),
+                matches!(
+                    reg.begin_upload(bad, &stl("nut"), None, Units::M),
+                    Err(ServiceError::InvalidArgument(_))
+                ),
                 "{bad:?}"
             );
         }
         assert!(matches!(
-            reg.begin_upload("junk", b"not a mesh at all \x00\x01", None),
+            reg.begin_upload("junk", b"not a mesh at all \x00\x01", None, Units::M),
             Err(ServiceError::InvalidArgument(_))
         ));
         let huge = vec![0u8; (1 << 20) + 1];
-        assert!(matches!(reg.begin_upload("big", &huge, None), Err(ServiceError::TooLarge { .. })));
+        assert!(matches!(reg.begin_upload("big", &huge, None, Units::M), Err(ServiceError::TooLarge { .. })));
         for id in ["a", "b", "c"] {
-            let (_, t) = reg.begin_upload(id, &stl("box"), None).unwrap();
+            let (_, t) = reg.begin_upload(id, &stl("box"), None, Units::M).unwrap();
             reg.complete(t);
         }
-        assert!(matches!(reg.begin_upload("d", &stl("box"), None), Err(ServiceError::TooLarge { .. })));
+        assert!(matches!(
+            reg.begin_upload("d", &stl("box"), None, Units::M),
+            Err(ServiceError::TooLarge { .. })
+        ));
         assert_eq!(reg.list().len(), 3);
     }
 
@@ -815,21 +875,24 @@ mod tests {
             delay: std::time::Duration::ZERO,
         });
         let (reg, _) = Registry::open(store.clone(), limits(), PrepareParams::default()).unwrap();
-        let (_, t) = reg.begin_upload("nut", &stl("nut"), None).unwrap();
+        let (_, t) = reg.begin_upload("nut", &stl("nut"), None, Units::M).unwrap();
         reg.complete(t);
         // The source of a new version does not fit: the upload fails, nothing changes.
         store.sources_fail.store(true, Relaxed);
-        match reg.begin_upload("nut", &stl("tee"), None) {
+        match reg.begin_upload("nut", &stl("tee"), None, Units::M) {
             Err(ServiceError::Internal(m)) => assert!(m.contains("No space left"), "{m}"),
             other => panic!("{:?}", other.map(|(v, _)| v)),
         }
-        assert!(matches!(reg.begin_upload("new", &stl("box"), None), Err(ServiceError::Internal(_))));
+        assert!(matches!(
+            reg.begin_upload("new", &stl("box"), None, Units::M),
+            Err(ServiceError::Internal(_))
+        ));
         assert!(matches!(reg.get("new"), Err(ServiceError::NotFound(_))));
         assert_eq!(reg.get("nut").unwrap().pending_version, None);
         // The source fits but the features do not: that version fails, version 1 still serves.
         store.sources_fail.store(false, Relaxed);
         store.features_fail.store(true, Relaxed);
-        let (_, t) = reg.begin_upload("nut", &stl("tee"), None).unwrap();
+        let (_, t) = reg.begin_upload("nut", &stl("tee"), None, Units::M).unwrap();
         reg.complete(t);
         let v = reg.get("nut").unwrap();
         assert_eq!((v.status.name(), v.version, v.pending_version), ("ready", 1, Some(2)));
@@ -837,7 +900,7 @@ mod tests {
         assert_eq!(reg.get_ready("nut").unwrap().meta.version, 1);
         // Space again: the next upload goes through.
         store.features_fail.store(false, Relaxed);
-        let (_, t) = reg.begin_upload("nut", &stl("tee"), None).unwrap();
+        let (_, t) = reg.begin_upload("nut", &stl("tee"), None, Units::M).unwrap();
         reg.complete(t);
         assert_eq!(reg.get_ready("nut").unwrap().meta.version, 3);
     }
@@ -847,9 +910,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let store = || Arc::new(FsStore::open(dir.path()).unwrap());
         let (reg, _) = Registry::open(store(), limits(), PrepareParams::default()).unwrap();
-        let (_, task) = reg.begin_upload("p", &stl("nut"), None).unwrap();
+        let (_, task) = reg.begin_upload("p", &stl("nut"), None, Units::M).unwrap();
         drop(task); // the process died before preparing
-        let (_, t2) = reg.begin_upload("q", &stl("box"), None).unwrap();
+        let (_, t2) = reg.begin_upload("q", &stl("box"), None, Units::M).unwrap();
         reg.complete(t2);
         drop(reg);
         // Corrupt q's features: one flipped byte.
@@ -881,7 +944,7 @@ mod tests {
             delay,
         });
         let (reg, _) = Registry::open(store, limits(), PrepareParams::default()).unwrap();
-        let (_, t) = reg.begin_upload("nut", &stl("nut"), None).unwrap();
+        let (_, t) = reg.begin_upload("nut", &stl("nut"), None, Units::M).unwrap();
         reg.complete(t);
         let reg = Arc::new(reg);
         // A re-upload of the nut and a first upload of another model, both writing for 2 s.
@@ -890,7 +953,7 @@ mod tests {
             .map(|(id, part)| {
                 let r = Arc::clone(&reg);
                 std::thread::spawn(move || {
-                    let (_, t) = r.begin_upload(id, &stl(part), None).unwrap();
+                    let (_, t) = r.begin_upload(id, &stl(part), None, Units::M).unwrap();
                     r.complete(t);
                 })
             })

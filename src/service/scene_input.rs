@@ -4,7 +4,9 @@ use bytes::Bytes;
 use nalgebra::Point3;
 
 use super::error::ServiceError;
-use crate::cloud::{NonFinite, PointCloud, ReadOptions, read_bytes_counted};
+use crate::cloud::{
+    DepthCamera, DepthEncoding, NonFinite, PointCloud, ReadOptions, depth_to_points, read_bytes_counted,
+};
 
 /// A decoded scene and how many of its points were dropped for a NaN / infinite coordinate.
 #[derive(Debug, Clone, PartialEq)]
@@ -20,12 +22,14 @@ pub enum SceneInput {
     XyzF32(Bytes),
     /// A PLY / PCD / XYZ file (format detected from content).
     File(Bytes),
+    /// A depth image and how to back-project it (points in the request's units).
+    Depth { bytes: Bytes, encoding: DepthEncoding, camera: DepthCamera },
 }
 
 impl SceneInput {
     pub fn len_bytes(&self) -> usize {
         match self {
-            SceneInput::XyzF32(b) | SceneInput::File(b) => b.len(),
+            SceneInput::XyzF32(b) | SceneInput::File(b) | SceneInput::Depth { bytes: b, .. } => b.len(),
         }
     }
 
@@ -35,6 +39,9 @@ impl SceneInput {
         match self {
             SceneInput::XyzF32(b) => b.len() / 12,
             SceneInput::File(b) => b.len() / 12,
+            // At most one point a pixel: 2 bytes a pixel for a PNG before compression.
+            SceneInput::Depth { bytes, encoding: DepthEncoding::F32 { .. }, .. } => bytes.len() / 4,
+            SceneInput::Depth { bytes, encoding: DepthEncoding::Png16, .. } => bytes.len() / 2,
         }
     }
 
@@ -84,6 +91,11 @@ impl SceneInput {
                 let opts = ReadOptions { max_points, non_finite, ..ReadOptions::default() };
                 let d = read_bytes_counted(b, None, &opts)?;
                 (d.shape.into_cloud(), d.dropped_non_finite)
+            }
+            // A pixel without a depth is no point (not a NaN one): the policy does not apply.
+            SceneInput::Depth { bytes, encoding, camera } => {
+                let d = depth_to_points(bytes, *encoding, camera, max_points)?;
+                (d.cloud, 0)
             }
         };
         Ok(DecodedScene { cloud, dropped_points })

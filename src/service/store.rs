@@ -17,6 +17,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use crate::cloud::Units;
 use serde::{Deserialize, Serialize};
 
 /// The state of a stored version.
@@ -36,6 +37,9 @@ pub struct VersionMeta {
     /// RFC 3339, UTC.
     pub created: String,
     pub source_format: String,
+    /// Units the source was uploaded in (older versions: metres).
+    #[serde(default)]
+    pub units: Units,
     pub source_bytes: u64,
     /// CRC-32 of the source file, checked when it is read back.
     pub source_crc32: u32,
@@ -359,6 +363,7 @@ mod tests {
             version,
             created: now_rfc3339(),
             source_format: "stl".into(),
+            units: Units::Mm,
             source_bytes: source.len() as u64,
             source_crc32: crc32fast::hash(source),
             num_vertices: 4,

@@ -489,7 +489,7 @@ pub fn stream_chunks(
 /// The chunks of an `UploadModel` call: a header (format detected from the content), then
 /// `data` in pieces of `chunk` bytes.
 pub fn upload_chunks(id: &str, data: &[u8], chunk: usize) -> Vec<proto::UploadModelChunk> {
-    let header = proto::UploadHeader { id: id.to_string(), format: String::new() };
+    let header = proto::UploadHeader { id: id.to_string(), ..Default::default() };
     let mut msgs = vec![proto::UploadModelChunk { part: Some(upload_model_chunk::Part::Header(header)) }];
     msgs.extend(data.chunks(chunk).map(|c| proto::UploadModelChunk {
         part: Some(upload_model_chunk::Part::Data(bytes::Bytes::copy_from_slice(c))),

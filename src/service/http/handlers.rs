@@ -14,8 +14,9 @@ use super::extract::{ApiError, Body, Path, Query};
 use crate::cloud::NonFinite;
 use crate::pipeline::Method;
 use crate::service::convert::{
-    Deleted, ErrorBody, ModelList, RegisterJson, format_by_name, method_by_name, non_finite_by_name,
-    scene_by_encoding, timeout_header,
+    CallOptions, Deleted, DepthParts, ErrorBody, ModelList, RegisterJson, format_by_name, frame_from_parts,
+    method_by_name, non_finite_by_name, numbers_by_name, scene_by_encoding, sort_by_name, timeout_header,
+    units_by_name,
 };
 use crate::service::dispatcher::{Health, RegisterCall};
 use crate::service::error::ServiceError;
@@ -30,15 +31,27 @@ use crate::service::scene_input::pack_xyz_f32;
 pub struct UploadQuery {
     /// `stl`, `obj`, `ply`, `pcd` or `xyz`; detected from the content when absent.
     pub format: Option<String>,
+    /// Units of the file's coordinates: `m` (the default), `cm`, `mm` (what most CAD tools
+    /// export) or `in`. A part spanning less than 1 mm or more than 5 m in them is refused.
+    pub units: Option<String>,
 }
 
 /// Query of a registration.
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct RegisterQuery {
-    /// `file` (PLY / PCD / XYZ, detected; the default) or `xyz-f32` (packed little-endian
-    /// float32 x, y, z).
+    /// `file` (PLY / PCD / XYZ, detected; the default), `xyz-f32` (packed little-endian
+    /// float32 x, y, z), `depth-png` (a 16-bit grey PNG of depth counts) or `depth-f32` (raw
+    /// little-endian float32 depths, with `width` and `height`); depth images need
+    /// `intrinsics`.
     pub encoding: Option<String>,
+    /// Depth images: the camera's `fx,fy,cx,cy` in pixels.
+    pub intrinsics: Option<String>,
+    /// Depth images: metres per count (default 0.001, millimetre counts).
+    pub depth_scale: Option<f64>,
+    /// `depth-f32`: the image's size in pixels.
+    pub width: Option<u32>,
+    pub height: Option<u32>,
     /// Most instances returned (at least 1; default 64).
     pub max_instances: Option<usize>,
     /// Instances below this confidence are dropped (0..1, default 0.6).
@@ -51,6 +64,19 @@ pub struct RegisterQuery {
     /// `scene`: the answer also carries the decoded scene (`scene`), what the viewer draws,
     /// so it sends each scene once.
     pub include: Option<String>,
+    /// Units of the scene's coordinates, of `camera_pose`'s translation and of the `roi`:
+    /// `m` (the default), `cm`, `mm` or `in`. Returned translations and centers are in the
+    /// same units.
+    pub units: Option<String>,
+    /// Camera -> robot base, 16 comma-separated numbers, row-major (translation in `units`):
+    /// poses and centers are then returned in the base frame (`frame: "base"`).
+    pub camera_pose: Option<String>,
+    /// Region of interest in the output frame, in `units`: `xmin,ymin,zmin,xmax,ymax,zmax`.
+    /// Points outside are dropped before anything else.
+    pub roi: Option<String>,
+    /// `confidence` (the default) or `height`: highest first, along the base's +z with a
+    /// `camera_pose`, toward the camera without one.
+    pub sort: Option<String>,
 }
 
 /// The decoded scene of a registration asked for with `include=scene`.
@@ -88,8 +114,9 @@ pub async fn upload_model(
     Body(bytes): Body,
 ) -> Result<(StatusCode, Json<ModelView>), ApiError> {
     let format = format_by_name(q.format.as_deref().unwrap_or(""))?;
+    let units = units_by_name(q.units.as_deref().unwrap_or(""))?;
     let deadline = timeout_header(headers.get("x-request-timeout-ms").map(|v| v.as_bytes()))?;
-    let view = s.dispatcher.upload_model(id, bytes, format, deadline).await?;
+    let view = s.dispatcher.upload_model(id, bytes, format, units, deadline).await?;
     Ok((StatusCode::ACCEPTED, Json(view)))
 }
 
@@ -143,14 +170,30 @@ pub async fn register(
             );
         }
     };
-    let call = RegisterCall {
-        model_id: id,
-        scene: scene_by_encoding(q.encoding.as_deref(), bytes)?,
+    let text = |v: &Option<String>| v.clone().unwrap_or_default();
+    let options = CallOptions {
         max_instances: q.max_instances,
         min_confidence: q.min_confidence,
         method: q.method.as_deref().map(method_by_name).transpose()?.unwrap_or(Method::Auto),
         // Depth cameras and PCL mark missing pixels with NaN: dropping them is the default.
         non_finite: q.non_finite.as_deref().map(non_finite_by_name).transpose()?.unwrap_or(NonFinite::Drop),
+        frame: frame_from_parts(
+            &text(&q.units),
+            &numbers_by_name("camera_pose", &text(&q.camera_pose))?,
+            &numbers_by_name("roi", &text(&q.roi))?,
+        )?,
+        sort: sort_by_name(&text(&q.sort))?,
+    };
+    let depth = DepthParts {
+        intrinsics: numbers_by_name("intrinsics", &text(&q.intrinsics))?,
+        depth_scale_m: q.depth_scale.unwrap_or(0.0),
+        width: q.width.unwrap_or(0),
+        height: q.height.unwrap_or(0),
+    };
+    let call = RegisterCall {
+        model_id: id,
+        scene: scene_by_encoding(q.encoding.as_deref(), bytes, &depth, options.frame.units)?,
+        options,
         include_scene,
         deadline: timeout_header(headers.get("x-request-timeout-ms").map(|v| v.as_bytes()))?,
     };

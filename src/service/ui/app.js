@@ -133,7 +133,8 @@ async function uploadModel() {
   if (!file) return setStatus('choose a model file first', true);
   const id = $('model-id').value.trim() || file.name.replace(/\.[^.]*$/, '').replace(/[^A-Za-z0-9._-]/g, '_');
   setStatus(`uploading ${id} …`);
-  await api('PUT', `/v1/models/${encodeURIComponent(id)}`, await file.arrayBuffer());
+  const units = encodeURIComponent($('model-units').value);
+  await api('PUT', `/v1/models/${encodeURIComponent(id)}?units=${units}`, await file.arrayBuffer());
   setStatus(`preparing ${id} …`);
   for (;;) {
     const m = await (await api('GET', `/v1/models/${encodeURIComponent(id)}`)).json();
@@ -195,8 +196,9 @@ function worldSize(metres) {
   return metres / Math.tan(THREE.MathUtils.degToRad(camera.fov / 2));
 }
 
-// The scene in greys by depth (near = light) so that its shape reads without lighting.
-function drawScene(xyz) {
+// The scene in greys by depth (near = light) so that its shape reads without lighting. In the
+// camera frame the sensor looks along +z; in a robot's base frame (z up) the view is from above.
+function drawScene(xyz, zUp) {
   const g = geometryOf(xyz);
   let zmin = Infinity, zmax = -Infinity;
   for (let i = 2; i < xyz.length; i += 3) {
@@ -206,7 +208,7 @@ function drawScene(xyz) {
   const colours = new Float32Array(xyz.length);
   const span = zmax - zmin || 1;
   for (let i = 0; i < xyz.length; i += 3) {
-    const v = 0.12 + 0.45 * (zmax - xyz[i + 2]) / span;
+    const v = 0.12 + 0.45 * (zUp ? xyz[i + 2] - zmin : zmax - xyz[i + 2]) / span;
     colours[i] = colours[i + 1] = colours[i + 2] = v;
   }
   g.setAttribute('color', new THREE.BufferAttribute(colours, 3));
@@ -224,7 +226,7 @@ function drawScene(xyz) {
   controls.target.copy(center);
   camera.near = radius / 100;
   camera.far = radius * 100;
-  camera.position.set(center.x, center.y, box.min.z - d);
+  camera.position.set(center.x, center.y, zUp ? box.max.z + d : box.min.z - d);
   camera.updateProjectionMatrix();
   controls.update();
 }
@@ -266,7 +268,7 @@ renderer.domElement.addEventListener('pointerup', (e) => {
   const rect = renderer.domElement.getBoundingClientRect();
   const ndc = new THREE.Vector2(((e.clientX - rect.left) / rect.width) * 2 - 1, -((e.clientY - rect.top) / rect.height) * 2 + 1);
   raycaster.setFromCamera(ndc, camera);
-  raycaster.params.Points.threshold = (state.model?.diameter_m ?? 0.05) / 20;
+  raycaster.params.Points.threshold = ((state.model?.diameter_m ?? 0.05) * (state.toUnits ?? 1)) / 20;
   const hit = raycaster.intersectObjects(state.objects, false)[0];
   if (hit) selectInstance(hit.object.userData.index);
 });
@@ -293,7 +295,14 @@ async function register() {
     max_instances: $('max-instances').value,
     min_confidence: $('min-confidence').value,
     include: 'scene',
+    units: $('scene-units').value,
+    sort: $('sort').value,
   });
+  // Spaces or commas between the numbers; empty means none.
+  for (const name of ['camera-pose', 'roi']) {
+    const v = $(name).value.trim().split(/[\s,]+/).filter(Boolean).join(',');
+    if (v) q.set(name.replace('-', '_'), v);
+  }
   setStatus(`registering ${file.name} against ${id} …`);
   $('register').disabled = true;
   try {
@@ -301,12 +310,15 @@ async function register() {
     const body = await file.arrayBuffer();
     const result = await (await api('POST', `/v1/models/${encodeURIComponent(id)}/register?${q}`, body)).json();
     const sceneXyz = xyzFromBase64(result.scene.xyz_f32_base64);
-    const modelXyz = await modelPoints(id, result.model_version);
+    // The model's samples are in metres; poses and the scene are in the scene's units.
+    const toUnits = 1 / ({ m: 1, cm: 0.01, mm: 0.001, in: 0.0254 }[result.units] ?? 1);
+    state.toUnits = toUnits;
+    const modelXyz = (await modelPoints(id, result.model_version)).map((v) => v * toUnits);
     // The served version's sizes (the listed view may predate its preparation).
     const view = await (await api('GET', `/v1/models/${encodeURIComponent(id)}`)).json();
     clearWorld();
-    drawScene(sceneXyz);
-    drawInstances(modelXyz, result.instances, view.voxel_size_m ?? (view.diameter_m ?? 0.05) / 40);
+    drawScene(sceneXyz, result.frame === 'base');
+    drawInstances(modelXyz, result.instances, toUnits * (view.voxel_size_m ?? (view.diameter_m ?? 0.05) / 40));
     showResult(result, sceneXyz.length / 3);
     render();
     window.__viewer.drawn = true;
