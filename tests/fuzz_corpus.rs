@@ -8,7 +8,9 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
 
 use bytes::Bytes;
-use focusreg::cloud::{Format, ReadOptions, detect_format, read_bytes, read_format};
+use focusreg::cloud::{
+    DepthCamera, DepthEncoding, Format, Intrinsics, ReadOptions, detect_format, read_bytes, read_format,
+};
 use focusreg::service::registry::{RegistryLimits, decode_upload};
 use focusreg::service::scene_input::SceneInput;
 
@@ -61,6 +63,17 @@ fn panics(data: &[u8]) -> Vec<String> {
     check("scene file".into(), &mut || {
         drop(SceneInput::File(body.clone()).decode(100_000, focusreg::cloud::NonFinite::Drop))
     });
+    let camera = DepthCamera {
+        intrinsics: Intrinsics { fx: 500.0, fy: 500.0, cx: 16.0, cy: 12.0 },
+        depth_scale: 1e-3,
+    };
+    for encoding in [DepthEncoding::Png16, DepthEncoding::F32 { width: 8, height: (data.len() / 32) as u32 }]
+    {
+        check(format!("scene depth {encoding:?}"), &mut || {
+            let input = SceneInput::Depth { bytes: body.clone(), encoding, camera };
+            drop(input.decode(100_000, focusreg::cloud::NonFinite::Drop))
+        });
+    }
     failed
 }
 
