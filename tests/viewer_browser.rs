@@ -121,6 +121,10 @@ fn the_viewer_registers_a_scene_in_headless_chromium() {
         assert!((s - w).abs() < 1e-6, "pose shown {shown:?}\nvs API {want:?}");
     }
     assert!(page["timing"]["total"].as_f64().unwrap() > 0.0, "{page}");
+    // The cell options of the form reach the server: with a camera pose the answer is in the
+    // base frame, the same instances (the identity pose moves nothing).
+    assert_eq!(page["frame"], "base", "{page}");
+    assert_eq!(page["baseInstances"].as_u64(), Some(listed.len() as u64), "{page}");
     assert!(page["errors"].as_array().unwrap().is_empty(), "page errors: {}", page["errors"]);
     assert_eq!(
         (page["askedForKey"].as_bool(), page["keyInStorage"].as_bool()),

@@ -125,8 +125,22 @@ try {
   await page.locator('#view canvas').screenshot({ path: args['canvas-png'] });
   if (args['page-png']) await page.screenshot({ path: args['page-png'] });
 
+  // The cell options: a camera pose (here the identity, so the same scene in the base frame),
+  // the order by height; the answer says which frame its poses are in.
+  const identity = '1 0 0 0  0 1 0 0  0 0 1 0  0 0 0 1';
+  await page.fill('#camera-pose', identity);
+  await page.selectOption('#sort', 'height');
+  await page.click('#register');
+  await page.waitForFunction(
+    () => window.__viewer.registrations >= 2 || document.getElementById('status').classList.contains('error'),
+    null,
+    { timeout },
+  );
+  if (await page.$('#status.error')) fail(`the base-frame registration failed: ${await page.textContent('#status')}`);
+  const frame = await page.evaluate(() => window.__viewer.frame);
+  const baseInstances = await page.$$eval('#instances li', (lis) => lis.length);
   const keyInStorage = await page.evaluate(() => sessionStorage.getItem('focusreg-api-key') !== null);
-  console.log(JSON.stringify({ status, instances, timing, pick, pose, poseExtra, webgl, errors, askedForKey, keyInStorage }));
+  console.log(JSON.stringify({ status, instances, timing, pick, pose, poseExtra, webgl, errors, askedForKey, keyInStorage, frame, baseInstances }));
 } catch (e) {
   console.error(`viewer test failed: ${e.stack ?? e}${errors.length ? `\n${errors.join('\n')}` : ''}`);
   process.exitCode = 1;

@@ -322,6 +322,9 @@ async function register() {
     showResult(result, sceneXyz.length / 3);
     render();
     window.__viewer.drawn = true;
+    window.__viewer.frame = result.frame;
+    window.__viewer.units = result.units;
+    window.__viewer.registrations = (window.__viewer.registrations ?? 0) + 1;
     setStatus(`${result.instances.length} instances of ${id} v${result.model_version} (${result.method}) in ${result.timing_ms.total.toFixed(0)} ms`);
   } finally {
     $('register').disabled = false;
