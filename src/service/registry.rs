@@ -318,7 +318,9 @@ impl Registry {
         match self.store.load_source(meta).map_err(|e| e.to_string()).and_then(|bytes| {
             read_bytes(&bytes, Format::from_extension(&meta.source_format), &self.read_options())
                 .map_err(|e| e.to_string())
-                .and_then(|shape| to_declared_units(shape, meta.units).map_err(|e| e.to_string()))
+                // Scaled only: the plausibility check is an upload's, and a version stored
+                // before it (or before its bounds changed) must not be lost on recompute.
+                .map(|shape| shape_to_metres(shape, meta.units))
         }) {
             Ok(shape) => Ok(PrepareTask { meta: meta.clone(), source: Arc::new(shape), token }),
             Err(reason) => {
@@ -930,6 +932,38 @@ mod tests {
             reg.complete(t);
         }
         assert_eq!(reg.get("p").unwrap().status, ModelStatus::Ready);
+    }
+
+    #[test]
+    fn a_millimetre_upload_is_refused_as_metres_and_resumes_in_its_units() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = || Arc::new(FsStore::open(dir.path()).unwrap());
+        let (reg, _) = Registry::open(store(), limits(), PrepareParams::default()).unwrap();
+        let mut mesh = builtin("nut").unwrap();
+        let metres = crate::scene::extent(&mesh.vertices);
+        for v in &mut mesh.vertices {
+            v.coords *= 1000.0;
+        }
+        let mut mm = Vec::new();
+        write::stl(&mut mm, &mesh, StlEncoding::Binary).unwrap();
+        match reg.begin_upload("nut", &mm, None, Units::M) {
+            Err(ServiceError::InvalidArgument(m)) => assert!(m.contains("units=mm"), "{m}"),
+            other => panic!("a 1000 times too large part was not refused: {:?}", other.map(|r| r.0)),
+        }
+        let (view, task) = reg.begin_upload("nut", &mm, None, Units::Mm).unwrap();
+        assert_eq!(view.units, Units::Mm);
+        drop(task); // the process died before preparing: the next start prepares it again
+        drop(reg);
+        let (reg, tasks) = Registry::open(store(), limits(), PrepareParams::default()).unwrap();
+        assert_eq!(tasks.len(), 1);
+        for t in tasks {
+            reg.complete(t);
+        }
+        let v = reg.get("nut").unwrap();
+        assert_eq!((v.status, v.units), (ModelStatus::Ready, Units::Mm));
+        // Prepared in metres from the stored millimetre file.
+        let served = reg.get_ready("nut").unwrap();
+        assert!((crate::scene::extent(&served.model.samples.points) - metres).abs() < 0.05 * metres);
     }
 
     #[test]
