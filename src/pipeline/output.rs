@@ -107,15 +107,10 @@ impl Registration {
     /// equivalent, in the order the client asked for (the stages' is by confidence).
     pub fn place_in(&mut self, frame: &OutputFrame, order: PickOrder, symmetries: &[Pose]) {
         let (up, across) = (frame.up(), nalgebra::Vector3::x());
+        // In the client's units: the symmetries (metres) are scaled there too.
+        let scaled: Vec<Pose> = symmetries.iter().map(|s| frame.scale_transform(s)).collect();
         for i in &mut self.instances {
-            // In the client's units: the symmetries (metres) are scaled there too.
-            let pose = frame.pose_out(&i.pose);
-            i.pose = if symmetries.is_empty() {
-                pose
-            } else {
-                let scaled: Vec<Pose> = symmetries.iter().map(|s| frame.scale_transform(s)).collect();
-                canonical_pose(&pose, &scaled, &up, &across)
-            };
+            i.pose = canonical_pose(&frame.pose_out(&i.pose), &scaled, &up, &across);
             i.center = frame.point_out(&i.center);
         }
         if order == PickOrder::Height {

@@ -113,6 +113,10 @@ impl OutputFrame {
     /// The scene as the pipeline needs it: the ROI applied in the output frame, then the kept
     /// points in metres in the camera frame (normals, when present, kept with their points).
     pub fn scene_in(&self, cloud: PointCloud) -> FramedScene {
+        // The default request (metres, no ROI) keeps the decoded cloud as it is: no copy.
+        if self.roi.is_none() && self.units == Units::M {
+            return FramedScene { cloud, outside_roi: 0 };
+        }
         let s = self.units.metres() as f32;
         let inside = |p: &Point3<f32>| {
             self.roi.is_none_or(|roi| {

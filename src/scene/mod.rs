@@ -104,17 +104,8 @@ fn check_scale(scan: &PointCloud, diameter: f64) -> Result<(), SceneError> {
 
 /// Bounding-box diagonal of `points` (0 for none).
 pub fn extent(points: &[Point3<f32>]) -> f64 {
-    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-    for p in points {
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k] as f64);
-            hi[k] = hi[k].max(p[k] as f64);
-        }
-    }
-    if points.is_empty() {
-        return 0.0;
-    }
-    (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt()
+    let (lo, hi) = crate::geometry::sampling::bounds(points);
+    (hi - lo).cast::<f64>().norm()
 }
 
 /// Two returns closer than this (metres) are one return sent twice: a quarter voxel, at most
