@@ -476,10 +476,11 @@ pub async fn register_staged<R: StageRunner>(
     }
     let mut instances: Vec<Instance> = kept.into_iter().take(opts.max_instances).map(|c| c.payload).collect();
     let poses: Vec<Pose> = instances.iter().map(|i| i.pose).collect();
-    let normals = model.samples.normals.as_deref().unwrap_or_default();
-    for (i, o) in
-        instances.iter_mut().zip(mutual_occlusion(&poses, &model.samples.points, normals, model.voxel))
-    {
+    // On the pair-feature samples (a few voxels apart): a share needs no more, and it runs on
+    // every request.
+    let (coarse, step) = (&model.ppf_points, model.params.ppf_step_voxels as f64 * model.voxel);
+    let normals = coarse.normals.as_deref().unwrap_or_default();
+    for (i, o) in instances.iter_mut().zip(mutual_occlusion(&poses, &coarse.points, normals, step)) {
         i.occlusion = o;
     }
     timing.total = ms_since(t0);
