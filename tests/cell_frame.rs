@@ -257,6 +257,7 @@ fn a_depth_image_of_a_scene_gives_the_instances_of_its_cloud() {
         model_id: "nut".into(),
         scene: Some(proto::register_request::Scene::DepthPng(png.clone().into())),
         options: Some(proto::RegisterOptions { depth: Some(depth), ..Default::default() }),
+        ..Default::default()
     });
     assert!(cloud.instances.len() >= 3, "{} instances in the cloud", cloud.instances.len());
     assert!(

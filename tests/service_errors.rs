@@ -44,6 +44,7 @@ fn assert_code<T: std::fmt::Debug>(
 fn file_request(model: &str, bytes: Vec<u8>) -> proto::RegisterRequest {
     proto::RegisterRequest {
         model_id: model.into(),
+        model_ids: Vec::new(),
         scene: Some(register_request::Scene::File(bytes.into())),
         options: None,
     }
@@ -160,7 +161,7 @@ fn bad_input_unknown_models_bad_ids_and_deadlines() {
         );
         assert_code(c.register(xyz_request("nut", vec![0u8; 25])).await, Code::InvalidArgument, "25 bytes");
         assert_code(
-            c.register(proto::RegisterRequest { model_id: "nut".into(), scene: None, options: None }).await,
+            c.register(proto::RegisterRequest { model_id: "nut".into(), ..Default::default() }).await,
             Code::InvalidArgument,
             "no scene",
         );

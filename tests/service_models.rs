@@ -128,7 +128,7 @@ fn calls_while_a_version_is_pending_conflict() {
                 .register(proto::RegisterRequest {
                     model_id: id.clone(),
                     scene: Some(proto::register_request::Scene::File(scene.clone().into())),
-                    options: None,
+                    ..Default::default()
                 })
                 .await;
             (a, r)

@@ -47,8 +47,9 @@ enum ClientCommand {
     },
     /// Register a scene file against model ID and print the JSON result.
     Register {
-        #[arg(long)]
-        model: String,
+        /// The model id; repeat it (or give `a,b`) to find several parts in one scene.
+        #[arg(long, required = true, value_delimiter = ',')]
+        model: Vec<String>,
         scene: PathBuf,
         #[arg(long)]
         max_instances: Option<u32>,
@@ -137,7 +138,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 };
                 let bytes = std::fs::read(&scene).with_context(|| format!("reading {}", scene.display()))?;
                 let header = proto::RegisterHeader {
-                    model_id: model,
+                    model_id: model.first().cloned().unwrap_or_default(),
+                    model_ids: model.get(1..).unwrap_or_default().to_vec(),
                     encoding: match encoding.encoding.as_str() {
                         "file" => proto::SceneEncoding::File,
                         "depth-png" => proto::SceneEncoding::DepthPng,
@@ -217,11 +219,12 @@ fn response_json(r: &proto::RegisterResponse) -> serde_json::Value {
         "instances": r.instances.iter().map(|i| {
             let c = i.center.unwrap_or_default();
             serde_json::json!({"pose": i.pose, "confidence": i.confidence, "center": [c.x, c.y, c.z], "inlier_ratio": i.inlier_ratio,
-                "visibility": i.visibility, "occlusion": i.occlusion})
+                "visibility": i.visibility, "occlusion": i.occlusion, "model_id": i.model_id})
         }).collect::<Vec<_>>(),
         "timing_ms": {"queue": t.queue_ms, "preprocess": t.preprocess_ms, "focus": t.focus_ms, "match": t.match_ms,
                       "refine": t.refine_ms, "total": t.total_ms},
         "model_id": r.model_id, "model_version": r.model_version, "frame": r.frame, "units": r.units,
         "dropped_points": r.dropped_points, "outside_roi_points": r.outside_roi_points, "warnings": r.warnings,
+        "models": r.models.iter().map(|m| serde_json::json!({"id": m.id, "version": m.version})).collect::<Vec<_>>(),
     })
 }

@@ -114,6 +114,7 @@ async fn one(
 ) -> Sample {
     let mut req = tonic::Request::new(proto::RegisterRequest {
         model_id: model.to_string(),
+        model_ids: Vec::new(),
         scene: Some(register_request::Scene::XyzF32(scene.clone())),
         options: None,
     });

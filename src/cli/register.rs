@@ -1,23 +1,27 @@
-//! `focusreg register`: the poses of every instance of a CAD model in one scene file.
+//! `focusreg register`: the poses of every instance of a CAD model (or of several) in one
+//! scene file.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
-use focusreg::cloud::{ReadOptions, Shape, read_cloud, read_mesh};
+use focusreg::cloud::{PointCloud, ReadOptions, Shape, read_cloud, read_mesh};
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::Method;
 use focusreg::pipeline::overlay::write_overlay;
 use focusreg::scene::frame::scale_warnings;
 use focusreg::service::convert::units_by_name;
+use focusreg::service::dispatcher::MAX_MODELS_PER_REQUEST;
 use focusreg::service::registry::to_declared_units;
 
 #[derive(ClapArgs, Debug)]
 pub struct Args {
-    /// CAD model (STL, OBJ or PLY mesh).
-    #[arg(long)]
-    model: PathBuf,
-    /// Units of the model file (`m`, `cm`, `mm` or `in`).
+    /// CAD model (STL, OBJ or PLY mesh). Repeat it to find several parts in one scene (at
+    /// most 8); each instance then names its model (the file's stem) in `model_id`.
+    #[arg(long, required = true)]
+    model: Vec<PathBuf>,
+    /// Units of the model files (`m`, `cm`, `mm` or `in`).
     #[arg(long, default_value = "m")]
     model_units: String,
     /// Scene cloud (PLY, PCD, XYZ, ...; camera frame, in `--units`).
@@ -45,14 +49,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let read = ReadOptions::default();
     let (frame, order) = args.frame.frame()?;
     let model_units = units_by_name(&args.model_units)?;
-    let mesh =
-        read_mesh(&args.model, &read).with_context(|| format!("reading model {}", args.model.display()))?;
-    let Shape::Mesh(mesh) = to_declared_units(Shape::Mesh(mesh), model_units)? else {
-        unreachable!("units keep the kind of shape")
-    };
-    let model = PreparedModel::prepare(&mesh, &PrepareParams::default())
-        .context("preparing the model")?
-        .find_symmetries(&mesh);
+    anyhow::ensure!(
+        args.model.len() <= MAX_MODELS_PER_REQUEST,
+        "{} models: at most {MAX_MODELS_PER_REQUEST} per registration",
+        args.model.len()
+    );
+    let mut models = Vec::with_capacity(args.model.len());
+    for path in &args.model {
+        let mesh = read_mesh(path, &read).with_context(|| format!("reading model {}", path.display()))?;
+        let Shape::Mesh(mesh) = to_declared_units(Shape::Mesh(mesh), model_units)? else {
+            unreachable!("units keep the kind of shape")
+        };
+        let model = PreparedModel::prepare(&mesh, &PrepareParams::default())
+            .with_context(|| format!("preparing model {}", path.display()))?
+            .find_symmetries(&mesh);
+        models.push(Arc::new(model));
+    }
     let sent = if args.encoding.is_file() {
         read_cloud(&args.scene, &read).with_context(|| format!("reading scene {}", args.scene.display()))?
     } else {
@@ -64,27 +76,47 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "no scene point lies inside the roi ({} outside)",
         framed.outside_roi
     );
-    for w in scale_warnings(&framed.cloud, model.diameter, frame.units) {
-        eprintln!("warning: {w}");
+    for model in &models {
+        for w in scale_warnings(&framed.cloud, model.diameter, frame.units) {
+            eprintln!("warning: {w}");
+        }
     }
     let scan = framed.cloud;
     let loaded = args.opts.pipeline(args.method, super::common::Masks::Both)?;
-    let model = std::sync::Arc::new(model);
-    loaded.attach(&model)?;
+    for model in &models {
+        loaded.attach(model)?;
+    }
     let options = loaded.options(&args.opts);
-    let mut result = loaded.pipeline.register(&scan, &model, &options)?;
-    result.place_in(&frame, order, &model.symmetries);
+    let mut result = loaded.pipeline.register_models(&scan, &models, &options)?;
+    let symmetries: Vec<&[focusreg::geometry::Pose]> = models.iter().map(|m| &m.symmetries[..]).collect();
+    result.place_in(&frame, order, &symmetries);
     if let Some(p) = &args.overlay {
-        // Drawn as the JSON says: the returned poses, the scene and the model in the client's
+        // Drawn as the JSON says: the returned poses, the scene and the models in the client's
         // frame and units.
-        let poses: Vec<_> = result.instances.iter().map(|i| i.pose).collect();
-        let mut samples = model.samples.clone();
-        focusreg::cloud::scale_cloud(&mut samples, (1.0 / frame.units.metres()) as f32);
+        let samples: Vec<PointCloud> = models
+            .iter()
+            .map(|m| {
+                let mut s = m.samples.clone();
+                focusreg::cloud::scale_cloud(&mut s, (1.0 / frame.units.metres()) as f32);
+                s
+            })
+            .collect();
+        let placed: Vec<_> = result.instances.iter().map(|i| (&samples[i.model], i.pose)).collect();
         let file = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
-        write_overlay(file, &frame.cloud_out(&scan), &samples, &poses)
+        write_overlay(file, &frame.cloud_out(&scan), &placed)
             .with_context(|| format!("writing {}", p.display()))?;
     }
     let mut file = result.to_prediction_file();
+    if models.len() > 1 {
+        let names: Vec<String> = args
+            .model
+            .iter()
+            .map(|p| p.file_stem().unwrap_or_default().to_string_lossy().into_owned())
+            .collect();
+        for (pred, inst) in file.instances.iter_mut().zip(&result.instances) {
+            pred.extra.insert("model_id".into(), names[inst.model].clone().into());
+        }
+    }
     file.extra.insert("frame".into(), frame.name().into());
     file.extra.insert("units".into(), frame.units.name().into());
     let json = serde_json::to_string_pretty(&file)?;

@@ -28,12 +28,12 @@ use crate::geometry::Pose;
 use crate::geometry::icp::IcpTarget;
 use crate::matching::{Hypothesis, MatchError, Matcher};
 use crate::model::PreparedModel;
-use crate::pose::dedup::{Candidate, suppress_duplicates};
+use crate::pose::dedup::{Candidate, suppress_duplicates, suppress_duplicates_by};
 use crate::pose::evidence::{Calibration, Evidence, ModelSurface, surface_evidence};
-use crate::pose::picking::{mutual_occlusion, visibility};
+use crate::pose::picking::{PosedSurface, mutual_occlusion, visibility};
 use crate::pose::refine::refine;
 use crate::pose::verify::{VerifyParams, verify};
-use crate::scene::{SceneData, prepare_scene};
+use crate::scene::{SceneData, prepare_scene, prepare_scenes};
 
 /// Request-level options.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -86,6 +86,8 @@ pub struct Instance {
     pub occlusion: f64,
     /// What verification found; `confidence` is the calibrated probability of it.
     pub evidence: Evidence,
+    /// Which of the request's models it is an instance of (0 with one model).
+    pub model: usize,
 }
 
 /// Wall time per stage, milliseconds.
@@ -259,6 +261,25 @@ impl Pipeline {
         Ok(r)
     }
 
+    /// Registers several models in one scan on this thread (see [`register_models_staged`]):
+    /// the scene is prepared once for all of them.
+    pub fn register_models(
+        &self,
+        scan: &PointCloud,
+        models: &[Arc<PreparedModel>],
+        opts: &RegisterOptions,
+    ) -> Result<Registration, PipelineError> {
+        let t0 = Instant::now();
+        let prepared: Vec<&PreparedModel> = models.iter().map(|m| &**m).collect();
+        let scenes = prepare_scenes(scan, &prepared, opts.remove_planes, opts.deadline)?;
+        let preprocess = ms_since(t0);
+        let jobs = scenes.into_iter().zip(models.iter().cloned()).collect();
+        let mut r = futures::executor::block_on(register_models_staged(&LocalRunner(self), jobs, opts))?;
+        r.timing.preprocess += preprocess;
+        r.timing.total += preprocess;
+        Ok(r)
+    }
+
     /// The centers of a focusing job; a learned focuser that cannot run gives way to point-pair
     /// focusing for this job (the policy of the module comment).
     fn centers(&self, job: &FocusJob) -> Result<Vec<Center>, PipelineError> {
@@ -361,6 +382,7 @@ impl Pipeline {
                 visibility,
                 occlusion: 0.0,
                 evidence,
+                model: 0,
             };
             if best.as_ref().is_none_or(|b| conf > b.confidence) {
                 best = Some(Candidate { center, confidence: conf, cells, payload: inst });
@@ -405,18 +427,99 @@ pub async fn register_staged<R: StageRunner>(
     model: Arc<PreparedModel>,
     opts: &RegisterOptions,
 ) -> Result<Registration, R::Error> {
+    register_models_staged(runner, vec![(full, model)], opts).await
+}
+
+/// [`register_staged`] for several models in one scan (kitting, mixed bins), each on its
+/// prepared scene (see [`crate::scene::prepare_scenes`]): every model is focused and matched
+/// on its own, concurrently, then the instances of all are resolved together, so that a
+/// surface claimed by one model's instance cannot support another model's (the more probable
+/// explanation of it wins). `max_instances` bounds the total. Stage times add up over the
+/// models; `total` is the wall time.
+pub async fn register_models_staged<R: StageRunner>(
+    runner: &R,
+    models: Vec<(Arc<SceneData>, Arc<PreparedModel>)>,
+    opts: &RegisterOptions,
+) -> Result<Registration, R::Error> {
     let t0 = Instant::now();
+    let found = futures::future::try_join_all(
+        models.iter().enumerate().map(|(k, (scene, model))| find_instances(runner, scene, model, k, opts)),
+    )
+    .await?;
     let mut timing = Timing::default();
-    let dup_distance = duplicate_distance(&model);
+    let mut centers = Vec::new();
+    let mut pool = Vec::new();
+    for f in found {
+        timing.preprocess += f.timing.preprocess;
+        timing.focus += f.timing.focus;
+        timing.matching += f.timing.matching;
+        timing.refine += f.timing.refine;
+        centers.extend(f.centers);
+        pool.extend(f.kept);
+    }
+    let t = Instant::now();
+    if models.len() > 1 {
+        let distances: Vec<f64> = models.iter().map(|(_, m)| duplicate_distance(m)).collect();
+        pool = suppress_duplicates_by(
+            pool,
+            |a, b| distances[a.payload.model].min(distances[b.payload.model]),
+            SHARED_CELLS,
+        );
+    }
+    let mut instances: Vec<Instance> = pool.into_iter().take(opts.max_instances).map(|c| c.payload).collect();
+    // On the pair-feature samples (a few voxels apart): a share needs no more, and it runs on
+    // every request.
+    let surfaces: Vec<PosedSurface<'_>> = instances
+        .iter()
+        .map(|i| {
+            let coarse = &models[i.model].1.ppf_points;
+            PosedSurface {
+                pose: i.pose,
+                points: &coarse.points,
+                normals: coarse.normals.as_deref().unwrap_or_default(),
+            }
+        })
+        .collect();
+    let step =
+        models.iter().map(|(_, m)| m.params.ppf_step_voxels as f64 * m.voxel).fold(f64::INFINITY, f64::min);
+    for (i, o) in instances.iter_mut().zip(mutual_occlusion(&surfaces, step)) {
+        i.occlusion = o;
+    }
+    timing.refine += ms_since(t);
+    timing.total = ms_since(t0);
+    Ok(Registration { instances, centers, timing })
+}
+
+/// More than this share of the smaller candidate's supporting cells also supporting another
+/// one makes them one surface explained twice.
+const SHARED_CELLS: f64 = 0.25;
+
+/// The de-duplicated instances of one model, before the request's limit.
+struct Found {
+    kept: Vec<Candidate<Instance>>,
+    centers: Vec<Center>,
+    timing: Timing,
+}
+
+/// The rounds of focusing and matching of one model (the `index`-th of the request).
+async fn find_instances<R: StageRunner>(
+    runner: &R,
+    full: &Arc<SceneData>,
+    model: &Arc<PreparedModel>,
+    index: usize,
+    opts: &RegisterOptions,
+) -> Result<Found, R::Error> {
+    let mut timing = Timing::default();
+    let dup_distance = duplicate_distance(model);
     let mut kept: Vec<Candidate<Instance>> = Vec::new();
     let mut all_centers = Vec::new();
-    let mut scene = Arc::clone(&full);
+    let mut scene = Arc::clone(full);
     for round in 0..opts.rounds.max(1) {
         let t = Instant::now();
         let FocusOutput { centers, proposals } = runner
             .focus(FocusJob {
                 scene: Arc::clone(&scene),
-                model: Arc::clone(&model),
+                model: Arc::clone(model),
                 exclude: kept.iter().map(|k| k.center).collect(),
                 exclude_radius: dup_distance,
                 proposals: opts.proposals,
@@ -441,7 +544,7 @@ pub async fn register_staged<R: StageRunner>(
             .into_iter()
             .map(|proposal| MatchJob {
                 scene: Arc::clone(&scene),
-                model: Arc::clone(&model),
+                model: Arc::clone(model),
                 proposal,
                 min_confidence: opts.min_confidence,
                 method: opts.matching,
@@ -460,7 +563,7 @@ pub async fn register_staged<R: StageRunner>(
         let before = kept.len();
         let mut pool = std::mem::take(&mut kept);
         pool.extend(outcomes.into_iter().filter_map(|o| o.found));
-        kept = suppress_duplicates(pool, dup_distance, 0.25);
+        kept = suppress_duplicates(pool, dup_distance, SHARED_CELLS);
         timing.refine += ms_since(t);
         if round + 1 == opts.rounds || (kept.len() == before && !next_differs) {
             break;
@@ -470,21 +573,13 @@ pub async fn register_staged<R: StageRunner>(
         }
         let t = Instant::now();
         let found = kept.iter().map(|k| k.payload.pose).collect();
-        scene =
-            runner.reduce(ReduceJob { full: Arc::clone(&full), model: Arc::clone(&model), found }).await?;
+        scene = runner.reduce(ReduceJob { full: Arc::clone(full), model: Arc::clone(model), found }).await?;
         timing.preprocess += ms_since(t);
     }
-    let mut instances: Vec<Instance> = kept.into_iter().take(opts.max_instances).map(|c| c.payload).collect();
-    let poses: Vec<Pose> = instances.iter().map(|i| i.pose).collect();
-    // On the pair-feature samples (a few voxels apart): a share needs no more, and it runs on
-    // every request.
-    let (coarse, step) = (&model.ppf_points, model.params.ppf_step_voxels as f64 * model.voxel);
-    let normals = coarse.normals.as_deref().unwrap_or_default();
-    for (i, o) in instances.iter_mut().zip(mutual_occlusion(&poses, &coarse.points, normals, step)) {
-        i.occlusion = o;
+    for k in &mut kept {
+        k.payload.model = index;
     }
-    timing.total = ms_since(t0);
-    Ok(Registration { instances, centers: all_centers, timing })
+    Ok(Found { kept, centers: all_centers, timing })
 }
 
 /// Two poses whose centers are closer than this are one part: half the part's smallest extent,

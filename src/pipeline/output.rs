@@ -103,14 +103,17 @@ impl Timing {
 
 impl Registration {
     /// Puts the poses and centers (camera frame, metres, as the stages make them) in the
-    /// client's frame and units, each pose the canonical one among those `symmetries` make
-    /// equivalent, in the order the client asked for (the stages' is by confidence).
-    pub fn place_in(&mut self, frame: &OutputFrame, order: PickOrder, symmetries: &[Pose]) {
+    /// client's frame and units, each pose the canonical one among those its model's
+    /// `symmetries` (one list per model of the request) make equivalent, in the order the
+    /// client asked for (the stages' is by confidence).
+    pub fn place_in(&mut self, frame: &OutputFrame, order: PickOrder, symmetries: &[&[Pose]]) {
         let (up, across) = (frame.up(), nalgebra::Vector3::x());
         // In the client's units: the symmetries (metres) are scaled there too.
-        let scaled: Vec<Pose> = symmetries.iter().map(|s| frame.scale_transform(s)).collect();
+        let scaled: Vec<Vec<Pose>> =
+            symmetries.iter().map(|m| m.iter().map(|s| frame.scale_transform(s)).collect()).collect();
         for i in &mut self.instances {
-            i.pose = canonical_pose(&frame.pose_out(&i.pose), &scaled, &up, &across);
+            let equivalent = scaled.get(i.model).map(Vec::as_slice).unwrap_or_default();
+            i.pose = canonical_pose(&frame.pose_out(&i.pose), equivalent, &up, &across);
             i.center = frame.point_out(&i.center);
         }
         if order == PickOrder::Height {

@@ -31,13 +31,14 @@ pub fn instance_colour(k: usize) -> [u8; 3] {
     [r, g, b].map(|u| ((u + m) * 255.0).round() as u8)
 }
 
-/// The scene followed by `model` placed at each pose, and a colour per point.
-pub fn overlay(scene: &PointCloud, model: &PointCloud, poses: &[Pose]) -> (PointCloud, Vec<[u8; 3]>) {
-    let mut points = Vec::with_capacity(scene.len() + poses.len() * model.len());
+/// The scene followed by each instance (its model's samples and its pose), and a colour per
+/// point.
+pub fn overlay(scene: &PointCloud, placed: &[(&PointCloud, Pose)]) -> (PointCloud, Vec<[u8; 3]>) {
+    let mut points = Vec::with_capacity(scene.len() + placed.iter().map(|(m, _)| m.len()).sum::<usize>());
     let mut colours = Vec::with_capacity(points.capacity());
     points.extend_from_slice(&scene.points);
     colours.resize(scene.len(), SCENE_GREY);
-    for (k, pose) in poses.iter().enumerate() {
+    for (k, (model, pose)) in placed.iter().enumerate() {
         points.extend(transform_points(pose, &model.points));
         colours.resize(points.len(), instance_colour(k));
     }
@@ -48,10 +49,9 @@ pub fn overlay(scene: &PointCloud, model: &PointCloud, poses: &[Pose]) -> (Point
 pub fn write_overlay<W: Write>(
     w: W,
     scene: &PointCloud,
-    model: &PointCloud,
-    poses: &[Pose],
+    placed: &[(&PointCloud, Pose)],
 ) -> std::io::Result<()> {
-    let (cloud, colours) = overlay(scene, model, poses);
+    let (cloud, colours) = overlay(scene, placed);
     write::ply_coloured_cloud(w, &cloud, &colours, PlyEncoding::BinaryLittleEndian)
 }
 
@@ -90,7 +90,7 @@ mod tests {
                 UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0),
             ),
         ];
-        let (cloud, colours) = overlay(&scene, &model, &poses);
+        let (cloud, colours) = overlay(&scene, &[(&model, poses[0]), (&model, poses[1])]);
         assert_eq!(cloud.len(), 3 + 2 * 2);
         assert_eq!(&colours[..3], &[SCENE_GREY; 3]);
         assert_eq!(&colours[3..5], &[instance_colour(0); 2]);

@@ -33,15 +33,25 @@ const EXACT_GROUP: usize = 14;
 /// conflict when their centers are closer than `center_distance`, or when more than
 /// `max_shared` of the smaller one's supporting cells also support the other.
 pub fn suppress_duplicates<T>(
-    mut cands: Vec<Candidate<T>>,
+    cands: Vec<Candidate<T>>,
     center_distance: f64,
+    max_shared: f64,
+) -> Vec<Candidate<T>> {
+    suppress_duplicates_by(cands, |_, _| center_distance, max_shared)
+}
+
+/// [`suppress_duplicates`] with the conflict distance of each pair (candidates of different
+/// models: the smaller part's).
+pub fn suppress_duplicates_by<T>(
+    mut cands: Vec<Candidate<T>>,
+    center_distance: impl Fn(&Candidate<T>, &Candidate<T>) -> f64,
     max_shared: f64,
 ) -> Vec<Candidate<T>> {
     cands.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
     let n = cands.len();
     let sets: Vec<FxHashSet<(i32, i32)>> = cands.iter().map(|c| c.cells.iter().copied().collect()).collect();
     let conflict = |i: usize, j: usize| {
-        if (cands[i].center - cands[j].center).norm() < center_distance {
+        if (cands[i].center - cands[j].center).norm() < center_distance(&cands[i], &cands[j]) {
             return true;
         }
         let (small, large) = if sets[i].len() <= sets[j].len() { (i, j) } else { (j, i) };

@@ -13,25 +13,30 @@ pub fn visibility(supported: usize, samples: usize) -> f64 {
     if samples == 0 { 0.0 } else { (supported as f64 / samples as f64).min(1.0) }
 }
 
-/// For each pose (model -> camera frame, camera at the origin), the share of its
-/// camera-facing samples behind another pose's samples on the same line of sight (more than
+/// A model's surface samples (with normals) placed by a pose.
+#[derive(Debug, Clone, Copy)]
+pub struct PosedSurface<'a> {
+    /// Model -> camera frame, camera at the origin.
+    pub pose: Pose,
+    pub points: &'a [Point3<f32>],
+    pub normals: &'a [Vector3<f32>],
+}
+
+/// For each posed surface (instances of one model or of several), the share of its
+/// camera-facing samples behind another one's samples on the same line of sight (more than
 /// a voxel nearer the camera): how much of it the others cover.
-pub fn mutual_occlusion(
-    poses: &[Pose],
-    samples: &[Point3<f32>],
-    normals: &[Vector3<f32>],
-    voxel: f64,
-) -> Vec<f64> {
-    if poses.len() < 2 {
-        return vec![0.0; poses.len()];
+pub fn mutual_occlusion(parts: &[PosedSurface<'_>], voxel: f64) -> Vec<f64> {
+    if parts.len() < 2 {
+        return vec![0.0; parts.len()];
     }
     // Camera-facing samples of each pose, as (direction cell, depth).
-    let facing: Vec<Vec<(Point3<f64>, f64)>> = poses
+    let facing: Vec<Vec<(Point3<f64>, f64)>> = parts
         .iter()
-        .map(|pose| {
-            samples
+        .map(|part| {
+            let pose = &part.pose;
+            part.points
                 .iter()
-                .zip(normals)
+                .zip(part.normals)
                 .filter_map(|(p, n)| {
                     let q = pose * p.cast::<f64>();
                     let m = pose.rotation * n.cast::<f64>();
@@ -43,7 +48,7 @@ pub fn mutual_occlusion(
     // Lines of sight on an angular grid one voxel wide at the parts' median depth.
     let mut depths: Vec<f64> = facing.iter().flatten().map(|(_, d)| *d).collect();
     if depths.is_empty() {
-        return vec![0.0; poses.len()];
+        return vec![0.0; parts.len()];
     }
     let mid = depths.len() / 2;
     let median = *depths.select_nth_unstable_by(mid, f64::total_cmp).1;
@@ -100,11 +105,12 @@ mod tests {
         // One centimetre behind and shifted by half its width.
         let under = Pose::from_parts(Translation3::new(0.01, 0.0, 0.51), Default::default());
         let apart = Pose::from_parts(Translation3::new(0.1, 0.0, 0.51), Default::default());
-        let occ = mutual_occlusion(&[top, under, apart], &p, &n, 1e-3);
+        let posed = |pose| PosedSurface { pose, points: &p, normals: &n };
+        let occ = mutual_occlusion(&[posed(top), posed(under), posed(apart)], 1e-3);
         assert!(occ[0] < 0.01, "the top plate is covered by {}", occ[0]);
         assert!((occ[1] - 0.5).abs() < 0.1, "the lower plate is covered by {}", occ[1]);
         assert!(occ[2] < 0.01, "a plate beside them is covered by {}", occ[2]);
-        assert_eq!(mutual_occlusion(&[top], &p, &n, 1e-3), vec![0.0]);
+        assert_eq!(mutual_occlusion(&[posed(top)], 1e-3), vec![0.0]);
         assert_eq!(visibility(50, 200), 0.25);
         assert_eq!(visibility(1, 0), 0.0);
     }

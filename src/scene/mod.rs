@@ -124,31 +124,109 @@ pub fn prepare_scene(
     remove_planes: bool,
     deadline: Deadline,
 ) -> Result<SceneData, SceneError> {
-    if scan.is_empty() {
-        return Err(SceneError::EmptyScene);
+    let returns = Returns::of(scan, model.diameter, model.voxel as f32)?;
+    at_model_scale(scan.len(), &returns, model, remove_planes, deadline)
+}
+
+/// Prepares a scan for several models at once (a request for several parts): the checks,
+/// the de-duplication of repeated returns and the pitch of the range image are done once, so
+/// every model's instances are supported by cells of one image (which is what lets instances
+/// of different models be told apart by the surface they claim). The resampling at voxel
+/// level is per model scale: models with the same voxel and diameter share one scene.
+pub fn prepare_scenes(
+    scan: &PointCloud,
+    models: &[&PreparedModel],
+    remove_planes: bool,
+    deadline: Deadline,
+) -> Result<Vec<Arc<SceneData>>, SceneError> {
+    let largest = models.iter().map(|m| m.diameter).fold(0.0, f64::max);
+    let finest = models.iter().map(|m| m.voxel as f32).fold(f32::INFINITY, f32::min);
+    let returns = Returns::of(scan, largest, finest)?;
+    let mut done: Vec<(ScaleKey, Arc<SceneData>)> = Vec::new();
+    let mut scenes = Vec::with_capacity(models.len());
+    for model in models {
+        let key = ScaleKey::of(model);
+        let scene = match done.iter().find(|(k, _)| *k == key) {
+            Some((_, s)) => Arc::clone(s),
+            None => {
+                let s = Arc::new(at_model_scale(scan.len(), &returns, model, remove_planes, deadline)?);
+                done.push((key, Arc::clone(&s)));
+                s
+            }
+        };
+        scenes.push(scene);
     }
-    if let Some(i) = scan.points.iter().position(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
-    {
-        return Err(SceneError::NonFinitePoint { index: i });
+    Ok(scenes)
+}
+
+/// What the preparation of a scene depends on in a model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ScaleKey {
+    voxel: f64,
+    diameter: f64,
+    step: f32,
+}
+
+impl ScaleKey {
+    fn of(model: &PreparedModel) -> Self {
+        Self { voxel: model.voxel, diameter: model.diameter, step: model.params.ppf_step_voxels }
     }
-    if !scan.points.iter().any(|p| p.z > 0.0) {
-        return Err(SceneError::NothingInFront);
+}
+
+/// The distinct returns of a checked scan and its pitch as an image.
+struct Returns<'a> {
+    pitch: f64,
+    /// The scan without repeated returns, when it had any.
+    distinct: Option<Vec<Point3<f32>>>,
+    scan: &'a [Point3<f32>],
+}
+
+impl<'a> Returns<'a> {
+    /// Checks `scan` (for a model of `diameter`) and finds its repeated returns at a spacing
+    /// set by the finest `voxel` the scan is prepared at.
+    fn of(scan: &'a PointCloud, diameter: f64, voxel: f32) -> Result<Self, SceneError> {
+        if scan.is_empty() {
+            return Err(SceneError::EmptyScene);
+        }
+        if let Some(i) =
+            scan.points.iter().position(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
+        {
+            return Err(SceneError::NonFinitePoint { index: i });
+        }
+        if !scan.points.iter().any(|p| p.z > 0.0) {
+            return Err(SceneError::NothingInFront);
+        }
+        check_scale(scan, diameter)?;
+        // Returns this close to an earlier one are that return again (a client that repeats or
+        // jitters points, or merges two captures): one point each, so that the answer does not
+        // depend on how many times a point was sent. A real scan has none.
+        let same_return = same_return_distance(voxel);
+        // The pitch first: measured between distinct returns, and telling whether there are
+        // repeated ones to merge at all (a real scan has none, and pays nothing more).
+        let pitch = estimate_pitch(&scan.points, same_return);
+        let distinct = if pitch.repeated > 0.0 {
+            crate::geometry::voxel::distinct_points(&scan.points, same_return)
+        } else {
+            None
+        };
+        Ok(Self { pitch: pitch.pitch, distinct, scan: &scan.points })
     }
-    check_scale(scan, model.diameter)?;
+
+    fn points(&self) -> &[Point3<f32>] {
+        self.distinct.as_deref().unwrap_or(self.scan)
+    }
+}
+
+/// The scene at one model's scale: voxel grid, normals, support planes, range image.
+fn at_model_scale(
+    num_input_points: usize,
+    returns: &Returns<'_>,
+    model: &PreparedModel,
+    remove_planes: bool,
+    deadline: Deadline,
+) -> Result<SceneData, SceneError> {
     let voxel = model.voxel as f32;
-    // Returns this close to an earlier one are that return again (a client that repeats or
-    // jitters points, or merges two captures): one point each, so that the answer does not
-    // depend on how many times a point was sent. A real scan has none.
-    let same_return = same_return_distance(voxel);
-    // The pitch first: measured between distinct returns, and telling whether there are
-    // repeated ones to merge at all (a real scan has none, and pays nothing more).
-    let pitch = estimate_pitch(&scan.points, same_return);
-    let distinct = if pitch.repeated > 0.0 {
-        crate::geometry::voxel::distinct_points(&scan.points, same_return)
-    } else {
-        None
-    };
-    let points: &[Point3<f32>] = distinct.as_deref().unwrap_or(&scan.points);
+    let points = returns.points();
     let grid = voxel_grid_indexed(points, voxel as f64);
     if grid.points.len() < MIN_POINTS {
         return Err(SceneError::TooFewPoints { got: grid.points.len(), min: MIN_POINTS });
@@ -171,7 +249,7 @@ pub fn prepare_scene(
     };
     deadline.check()?;
     // A scan point is background exactly when its voxel was removed with a plane.
-    let range = RangeImage::with_pitch(points, pitch.pitch, |i| !keep[grid.cell_of[i] as usize]);
+    let range = RangeImage::with_pitch(points, returns.pitch, |i| !keep[grid.cell_of[i] as usize]);
     let kept: Vec<usize> = (0..grid.points.len()).filter(|&i| keep[i]).collect();
     let fine_points: Vec<Point3<f32>> = kept.iter().map(|&i| grid.points[i]).collect();
     let fine_normals: Vec<Vector3<f32>> = kept.iter().map(|&i| normals[i]).collect();
@@ -179,7 +257,7 @@ pub fn prepare_scene(
     let coarse = voxel_downsample(&PointCloud::with_normals(fine_points.clone(), fine_normals.clone()), step);
     let coarse_normals = coarse.normals.unwrap_or_default();
     Ok(SceneData {
-        num_input_points: scan.len(),
+        num_input_points,
         fine: OrientedCloud::new(fine_points, fine_normals),
         coarse: OrientedCloud::new(coarse.points, coarse_normals),
         planes,

@@ -35,10 +35,21 @@ pub struct CallOptions {
 }
 
 impl CallOptions {
-    /// The registration call of `scene` against `model_id` with these options.
-    pub fn call(self, model_id: String, scene: SceneInput, deadline: Option<Instant>) -> RegisterCall {
-        RegisterCall { model_id, scene, options: self, include_scene: false, deadline }
+    /// The registration call of `scene` against `model_ids` with these options.
+    pub fn call(self, model_ids: Vec<String>, scene: SceneInput, deadline: Option<Instant>) -> RegisterCall {
+        RegisterCall { model_ids, scene, options: self, include_scene: false, deadline }
     }
+}
+
+/// The models of a request as the protocols carry them: a first id (empty when absent)
+/// and more.
+pub fn model_ids(first: String, more: Vec<String>) -> Vec<String> {
+    (!first.is_empty()).then_some(first).into_iter().chain(more).collect()
+}
+
+/// Model ids from a comma-separated list (HTTP `models=a,b`).
+pub fn model_ids_by_name(text: &str) -> Vec<String> {
+    text.split(',').map(str::trim).filter(|s| !s.is_empty()).map(str::to_string).collect()
 }
 
 /// A frame from its parts as both protocols carry them: units by name, a camera pose of 16
@@ -290,6 +301,7 @@ pub fn register_response(r: &RegisterReply) -> proto::RegisterResponse {
                     inlier_ratio: i.inlier_ratio,
                     visibility: i.visibility,
                     occlusion: i.occlusion,
+                    model_id: r.model_of(i).to_string(),
                 }
             })
             .collect(),
@@ -301,14 +313,19 @@ pub fn register_response(r: &RegisterReply) -> proto::RegisterResponse {
             refine_ms: t.refine,
             total_ms: t.total,
         }),
-        model_id: r.model_id.clone(),
-        model_version: r.model_version,
+        model_id: r.models.first().map(|m| m.0.clone()).unwrap_or_default(),
+        model_version: r.models.first().map_or(0, |m| m.1),
         method: method_to_proto(r.method).unwrap_or(proto::Method::Unspecified) as i32,
         dropped_points: r.dropped_points as u64,
         outside_roi_points: r.outside_roi as u64,
         frame: r.frame.name().to_string(),
         units: r.frame.units.name().to_string(),
         warnings: r.warnings.clone(),
+        models: r
+            .models
+            .iter()
+            .map(|(id, version)| proto::ServedModel { id: id.clone(), version: *version })
+            .collect(),
     }
 }
 
@@ -391,6 +408,15 @@ pub struct InstanceJson {
     pub visibility: f64,
     /// Share of its camera-facing surface that other returned instances cover.
     pub occlusion: f64,
+    /// The model it is an instance of (one of the request's).
+    pub model_id: String,
+}
+
+/// A model of a registration and the version that served.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ServedJson {
+    pub id: String,
+    pub version: u64,
 }
 
 /// A registration result: the CLI's JSON plus the model, the method that ran and what was
@@ -398,10 +424,14 @@ pub struct InstanceJson {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct RegisterJson {
     pub instances: Vec<InstanceJson>,
-    /// Milliseconds per stage: queue, preprocess, focus, match, refine, total.
+    /// Milliseconds per stage: queue, preprocess, focus, match, refine, total. With several
+    /// models the stage times add up over them (they run concurrently; `total` is wall time).
     pub timing_ms: BTreeMap<String, f64>,
+    /// The first model and the version that served; all of them in `models`.
     pub model_id: String,
     pub model_version: u64,
+    /// Every model of the request, in its order.
+    pub models: Vec<ServedJson>,
     /// What ran (what `auto` resolved to).
     pub method: String,
     /// Scene points dropped for a NaN / infinite coordinate (`non_finite=drop`).
@@ -431,11 +461,17 @@ impl From<&RegisterReply> for RegisterJson {
                     inlier_ratio: i.inlier_ratio,
                     visibility: i.visibility,
                     occlusion: i.occlusion,
+                    model_id: r.model_of(i).to_string(),
                 })
                 .collect(),
             timing_ms: r.registration.timing.as_map(),
-            model_id: r.model_id.clone(),
-            model_version: r.model_version,
+            model_id: r.models.first().map(|m| m.0.clone()).unwrap_or_default(),
+            model_version: r.models.first().map_or(0, |m| m.1),
+            models: r
+                .models
+                .iter()
+                .map(|(id, version)| ServedJson { id: id.clone(), version: *version })
+                .collect(),
             method: r.method.name().to_string(),
             dropped_points: r.dropped_points,
             outside_roi_points: r.outside_roi,

@@ -26,10 +26,10 @@ use crate::deadline::Deadline;
 use crate::model::PreparedModel;
 use crate::pipeline::{
     FocusJob, FocusOutput, MatchJob, MatchOutcome, Method, Pipeline, ReduceJob, RegisterOptions,
-    Registration, Resolved, StageRunner, register_staged, resolve,
+    Registration, Resolved, StageRunner, register_models_staged, register_staged, resolve,
 };
 use crate::scene::frame::{OutputFrame, PickOrder, scale_warnings};
-use crate::scene::{SceneData, prepare_scene};
+use crate::scene::{SceneData, prepare_scene, prepare_scenes};
 
 /// What the health endpoints report.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -44,7 +44,8 @@ pub enum Health {
 /// A registration request, whichever protocol it came from.
 #[derive(Debug, Clone)]
 pub struct RegisterCall {
-    pub model_id: String,
+    /// The models to find, at least one ([`MAX_MODELS_PER_REQUEST`] at most, no repeats).
+    pub model_ids: Vec<String>,
     pub scene: SceneInput,
     pub options: CallOptions,
     /// Also return the decoded scene (the viewer draws it).
@@ -59,8 +60,9 @@ pub struct RegisterReply {
     pub registration: Registration,
     /// The method that ran (what `auto` resolved to).
     pub method: Method,
-    pub model_id: String,
-    pub model_version: u64,
+    /// The models and the versions that served, in the request's order; each instance's
+    /// `model` indexes this list.
+    pub models: Vec<(String, u64)>,
     /// Scene points dropped for a NaN / infinite coordinate.
     pub dropped_points: usize,
     /// Scene points outside the region of interest.
@@ -75,6 +77,13 @@ pub struct RegisterReply {
     pub scene: Option<Arc<PointCloud>>,
 }
 
+impl RegisterReply {
+    /// The id of the model an instance is of.
+    pub fn model_of(&self, i: &crate::pipeline::Instance) -> &str {
+        self.models.get(i.model).map_or("", |m| m.0.as_str())
+    }
+}
+
 /// Request defaults and limits the dispatcher applies.
 #[derive(Debug, Clone)]
 pub struct DispatchConfig {
@@ -86,6 +95,10 @@ pub struct DispatchConfig {
     /// What this server runs (version, networks, what `auto` resolves to).
     pub info: ServerInfo,
 }
+
+/// Most models one registration may name: each is focused and matched on the whole scene, so
+/// the work grows with their number; a cell with more part types sends several requests.
+pub const MAX_MODELS_PER_REQUEST: usize = 8;
 
 pub struct Dispatcher {
     registry: Arc<Registry>,
@@ -193,23 +206,24 @@ impl Dispatcher {
         Ok(Admitted { _permit: permit, inflight: &self.inflight })
     }
 
-    /// Registers a scene against a served model.
-    #[tracing::instrument(name = "register", skip_all, fields(model = %call.model_id, scene_bytes = call.scene.len_bytes()))]
+    /// Registers a scene against one or several served models.
+    #[tracing::instrument(name = "register", skip_all, fields(models = %call.model_ids.join(","), scene_bytes = call.scene.len_bytes()))]
     pub async fn register(&self, call: RegisterCall) -> Result<RegisterReply, ServiceError> {
         let _admitted = self.admit()?;
         let deadline = self.deadline(call.deadline);
         let runner = QueuedRunner::new(self, deadline);
-        if super::faults::panic_requested(&call.model_id) {
+        let primary = call.model_ids.first().cloned().unwrap_or_default();
+        if super::faults::panic_requested(&primary) {
             runner
                 .run(Lane::Scene, || -> Result<(), ServiceError> {
                     panic!("injected worker fault (FOCUSREG_TEST_FAULTS)")
                 })
                 .await?;
         }
-        if super::faults::ort_panic_requested(&call.model_id) {
+        if super::faults::ort_panic_requested(&primary) {
             crate::learned::session_pool::arm_injected_panic();
         }
-        let served = self.registry.get_ready(&call.model_id)?;
+        let served = self.served_models(&call.model_ids)?;
         let asked = call.options;
         let resolved = self.resolve(asked.method)?;
         let defaults = &self.config.defaults;
@@ -230,8 +244,10 @@ impl Dispatcher {
         let t0 = Instant::now();
         let (max_points, non_finite, remove_planes, frame) =
             (self.config.max_scene_points, asked.non_finite, opts.remove_planes, asked.frame);
-        let (input, model, include_scene) = (call.scene, Arc::clone(&served.model), call.include_scene);
-        let (scene, framed, warnings) = runner
+        let models: Vec<(String, Arc<PreparedModel>)> =
+            call.model_ids.iter().cloned().zip(served.iter().map(|s| Arc::clone(&s.model))).collect();
+        let (input, include_scene) = (call.scene, call.include_scene);
+        let (scenes, framed, warnings) = runner
             .run(Lane::Scene, move || {
                 let decoded = input.decode(max_points, non_finite)?;
                 let framed = frame.scene_in(decoded.cloud);
@@ -241,25 +257,30 @@ impl Dispatcher {
                         framed.outside_roi
                     )));
                 }
-                let warnings = scale_warnings(&framed.cloud, model.diameter, frame.units);
-                let scene = prepare_scene(&framed.cloud, &model, remove_planes, deadline).map_err(|e| {
-                    // A scene too small to prepare is most often one in other units: say so.
-                    match ServiceError::from(crate::pipeline::PipelineError::from(e)) {
-                        ServiceError::InvalidArgument(m) if !warnings.is_empty() => {
-                            ServiceError::InvalidArgument(format!("{m} ({})", warnings.join("; ")))
+                let warnings = model_scale_warnings(&framed.cloud, &models, frame.units);
+                let prepared: Vec<&PreparedModel> = models.iter().map(|(_, m)| &**m).collect();
+                let scenes =
+                    prepare_scenes(&framed.cloud, &prepared, remove_planes, deadline).map_err(|e| {
+                        // A scene too small to prepare is most often one in other units: say so.
+                        match ServiceError::from(crate::pipeline::PipelineError::from(e)) {
+                            ServiceError::InvalidArgument(m) if !warnings.is_empty() => {
+                                ServiceError::InvalidArgument(format!("{m} ({})", warnings.join("; ")))
+                            }
+                            other => other,
                         }
-                        other => other,
-                    }
-                })?;
+                    })?;
                 let cloud = include_scene.then(|| Arc::new(frame.cloud_out(&framed.cloud)));
-                Ok((Arc::new(scene), (decoded.dropped_points, framed.outside_roi, cloud), warnings))
+                Ok((scenes, (decoded.dropped_points, framed.outside_roi, cloud), warnings))
             })
             .await?;
         let (dropped_points, outside_roi, cloud) = framed;
         let prepare_ms = t0.elapsed().as_secs_f64() * 1e3;
-        let mut registration = register_staged(&runner, scene, Arc::clone(&served.model), &opts).await?;
+        let jobs = scenes.into_iter().zip(served.iter().map(|s| Arc::clone(&s.model))).collect();
+        let mut registration = register_models_staged(&runner, jobs, &opts).await?;
         runner.account(&mut registration, prepare_ms);
-        registration.place_in(&frame, asked.sort, &served.model.symmetries);
+        let symmetries: Vec<&[crate::geometry::Pose]> =
+            served.iter().map(|s| &s.model.symmetries[..]).collect();
+        registration.place_in(&frame, asked.sort, &symmetries);
         metrics::instances_returned(registration.instances.len());
         tracing::info!(
             instances = registration.instances.len(),
@@ -271,8 +292,7 @@ impl Dispatcher {
         Ok(RegisterReply {
             registration,
             method: resolved.method,
-            model_id: call.model_id,
-            model_version: served.meta.version,
+            models: call.model_ids.into_iter().zip(served.iter().map(|s| s.meta.version)).collect(),
             dropped_points,
             outside_roi,
             frame,
@@ -280,6 +300,24 @@ impl Dispatcher {
             warnings,
             scene: cloud,
         })
+    }
+
+    /// The served versions of a request's models, refused when there are none, too many or
+    /// repeats, or when one is unknown or not ready (named in the error).
+    fn served_models(&self, ids: &[String]) -> Result<Vec<crate::service::registry::Served>, ServiceError> {
+        if ids.is_empty() {
+            return Err(ServiceError::InvalidArgument("no model: name at least one model id".into()));
+        }
+        if ids.len() > MAX_MODELS_PER_REQUEST {
+            return Err(ServiceError::InvalidArgument(format!(
+                "{} models named; one request registers at most {MAX_MODELS_PER_REQUEST}",
+                ids.len()
+            )));
+        }
+        if let Some((i, id)) = ids.iter().enumerate().find(|(i, id)| ids[..*i].contains(id)) {
+            return Err(ServiceError::InvalidArgument(format!("model '{id}' is named twice (at {i})")));
+        }
+        ids.iter().map(|id| self.registry.get_ready(id)).collect()
     }
 
     /// Decodes a scene as a registration would (same limits, same non-finite policy), on the
@@ -409,6 +447,22 @@ impl Dispatcher {
         );
         Ok(())
     }
+}
+
+/// The scale warnings of a scene for each model (prefixed with the model's id when there are
+/// several).
+fn model_scale_warnings(
+    cloud: &PointCloud,
+    models: &[(String, Arc<PreparedModel>)],
+    units: Units,
+) -> Vec<String> {
+    let mut all = Vec::new();
+    for (id, m) in models {
+        for w in scale_warnings(cloud, m.diameter, units) {
+            all.push(if models.len() > 1 { format!("model '{id}': {w}") } else { w });
+        }
+    }
+    all
 }
 
 /// Updates the model-count gauges.

@@ -11,8 +11,8 @@ use tonic::{Request, Response, Status, Streaming};
 
 use super::auth::{ApiKeys, Role};
 use super::convert::{
-    format_by_name, model_info, options_from_proto, register_response, scene_from_proto, server_info,
-    streamed_scene, units_by_name,
+    format_by_name, model_ids, model_info, options_from_proto, register_response, scene_from_proto,
+    server_info, streamed_scene, units_by_name,
 };
 use super::dispatcher::Dispatcher;
 use super::error::{KIND_HEADER, ServiceError};
@@ -267,7 +267,7 @@ impl RegistrationService for GrpcApi {
         let m = req.into_inner();
         let options = options_from_proto(m.options.clone())?;
         let scene = scene_from_proto(m.scene, m.options.as_ref(), &options)?;
-        let call = options.call(m.model_id, scene, deadline);
+        let call = options.call(model_ids(m.model_id, m.model_ids), scene, deadline);
         let reply = self.dispatcher.register(call).await?;
         Ok(Response::new(register_response(&reply)))
     }
@@ -292,7 +292,7 @@ impl RegistrationService for GrpcApi {
         .await?;
         let options = options_from_proto(header.options.clone())?;
         let scene = streamed_scene(header.encoding, data, header.options.as_ref(), &options)?;
-        let call = options.call(header.model_id, scene, deadline);
+        let call = options.call(model_ids(header.model_id, header.model_ids), scene, deadline);
         let reply = self.dispatcher.register(call).await?;
         Ok(Response::new(register_response(&reply)))
     }

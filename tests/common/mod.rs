@@ -465,6 +465,7 @@ impl SynthSet {
 pub fn xyz_request(model: &str, xyz: Vec<u8>) -> proto::RegisterRequest {
     proto::RegisterRequest {
         model_id: model.to_string(),
+        model_ids: Vec::new(),
         scene: Some(register_request::Scene::XyzF32(xyz.into())),
         options: None,
     }
@@ -477,8 +478,11 @@ pub fn stream_chunks(
     data: &[u8],
     chunk: usize,
 ) -> Vec<proto::RegisterChunk> {
-    let header =
-        proto::RegisterHeader { model_id: model.to_string(), encoding: encoding as i32, options: None };
+    let header = proto::RegisterHeader {
+        model_id: model.to_string(),
+        encoding: encoding as i32,
+        ..Default::default()
+    };
     let mut msgs = vec![proto::RegisterChunk { part: Some(register_chunk::Part::Header(header)) }];
     msgs.extend(data.chunks(chunk).map(|c| proto::RegisterChunk {
         part: Some(register_chunk::Part::Data(bytes::Bytes::copy_from_slice(c))),

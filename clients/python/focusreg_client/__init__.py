@@ -64,6 +64,7 @@ class Instance:
     inlier_ratio: float
     visibility: float  # share of the model surface the scan shows
     occlusion: float  # share of its camera-facing surface other instances cover
+    model_id: str  # the model it is an instance of (one of the request's)
 
 
 @dataclass
@@ -77,6 +78,7 @@ class Registration:
     warnings: list
     dropped_points: int
     outside_roi_points: int
+    models: list  # (id, version) of every model of the request, in its order
 
 
 def _read(data: PathOrBytes) -> bytes:
@@ -109,6 +111,7 @@ def _registration(r: pb.RegisterResponse) -> Registration:
                 inlier_ratio=i.inlier_ratio,
                 visibility=i.visibility,
                 occlusion=i.occlusion,
+                model_id=i.model_id,
             )
             for i in r.instances
         ],
@@ -121,6 +124,7 @@ def _registration(r: pb.RegisterResponse) -> Registration:
         warnings=list(r.warnings),
         dropped_points=r.dropped_points,
         outside_roi_points=r.outside_roi_points,
+        models=[(m.id, m.version) for m in r.models],
     )
 
 
@@ -204,13 +208,14 @@ class Client:
 
     # -- registration ----------------------------------------------------------------------
 
-    def register(self, model_id: str, points: Optional[np.ndarray] = None, file: Optional[PathOrBytes] = None,
+    def register(self, model_id: Union[str, Sequence[str]], points: Optional[np.ndarray] = None, file: Optional[PathOrBytes] = None,
                  depth: Optional[np.ndarray] = None, depth_png: Optional[PathOrBytes] = None,
                  intrinsics: Optional[Sequence[float]] = None, depth_scale: float = 0.0,
                  units: str = "m", camera_pose: Optional[np.ndarray] = None,
                  roi: Optional[Sequence[float]] = None, sort: str = "", max_instances: int = 0,
                  min_confidence: Optional[float] = None, timeout: Optional[float] = None) -> Registration:
-        """Registers one scene against ``model_id``: exactly one of ``points`` (an (N, 3) array,
+        """Registers one scene against ``model_id`` (or a list of ids: several parts in one
+        scene, each instance naming its ``model_id``): exactly one of ``points`` (an (N, 3) array,
         camera frame, ``units``), ``file`` (PLY / PCD / XYZ), ``depth`` (an (H, W) array of
         counts or depths; ``intrinsics`` = fx, fy, cx, cy) or ``depth_png`` (a 16-bit PNG).
         ``depth_scale`` is metres per count (0: millimetre counts). ``camera_pose`` (4x4,
@@ -245,6 +250,7 @@ class Client:
             else:
                 encoding, body = pb.SCENE_ENCODING_DEPTH_PNG, _read(depth_png)
             options.depth.CopyFrom(image)
-        header = pb.RegisterChunk(header=pb.RegisterHeader(model_id=model_id, encoding=encoding, options=options))
+        ids = [model_id] if isinstance(model_id, str) else list(model_id)
+        header = pb.RegisterChunk(header=pb.RegisterHeader(model_ids=ids, encoding=encoding, options=options))
         chunks = [header] + [pb.RegisterChunk(data=body[i:i + CHUNK]) for i in range(0, len(body), CHUNK)]
         return _registration(self._call(self._stub.RegisterStream, iter(chunks), timeout))

@@ -15,8 +15,8 @@ use crate::cloud::NonFinite;
 use crate::pipeline::Method;
 use crate::service::convert::{
     CallOptions, Deleted, DepthParts, ErrorBody, ModelList, RegisterJson, format_by_name, frame_from_parts,
-    method_by_name, non_finite_by_name, numbers_by_name, scene_by_encoding, sort_by_name, timeout_header,
-    units_by_name,
+    method_by_name, model_ids_by_name, non_finite_by_name, numbers_by_name, scene_by_encoding, sort_by_name,
+    timeout_header, units_by_name,
 };
 use crate::service::dispatcher::{Health, RegisterCall};
 use crate::service::error::ServiceError;
@@ -161,6 +161,45 @@ pub async fn register(
     headers: HeaderMap,
     Body(bytes): Body,
 ) -> Result<Json<RegisterAnswer>, ApiError> {
+    register_models(&s, vec![id], &q, &headers, bytes).await
+}
+
+/// Query of a registration against several models.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct ModelsQuery {
+    /// The models to find in the scene, comma-separated (at most 8): the scene is prepared
+    /// once, each model focused and matched, and a surface claimed by one model's instance
+    /// cannot support another's. Each instance names its `model_id`.
+    pub models: Option<String>,
+}
+
+/// Register a scene against several models at once (kitting, mixed bins); every option of
+/// `/v1/models/{id}/register` applies.
+#[utoipa::path(post, path = "/v1/register", params(ModelsQuery, RegisterQuery,
+        ("x-request-timeout-ms" = Option<u64>, Header, description = "deadline in milliseconds")),
+    request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "the scene, as for /v1/models/{id}/register"),
+    responses((status = 200, body = RegisterAnswer), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody),
+               (status = 409, body = ErrorBody)))]
+pub async fn register_several(
+    State(s): State<HttpState>,
+    Query(m): Query<ModelsQuery>,
+    Query(q): Query<RegisterQuery>,
+    headers: HeaderMap,
+    Body(bytes): Body,
+) -> Result<Json<RegisterAnswer>, ApiError> {
+    let ids = model_ids_by_name(m.models.as_deref().unwrap_or(""));
+    register_models(&s, ids, &q, &headers, bytes).await
+}
+
+/// The registration of both routes.
+async fn register_models(
+    s: &HttpState,
+    model_ids: Vec<String>,
+    q: &RegisterQuery,
+    headers: &HeaderMap,
+    bytes: bytes::Bytes,
+) -> Result<Json<RegisterAnswer>, ApiError> {
     let include_scene = match q.include.as_deref() {
         None | Some("") => false,
         Some("scene") => true,
@@ -191,7 +230,7 @@ pub async fn register(
         height: q.height.unwrap_or(0),
     };
     let call = RegisterCall {
-        model_id: id,
+        model_ids,
         scene: scene_by_encoding(q.encoding.as_deref(), bytes, &depth, options.frame.units)?,
         options,
         include_scene,

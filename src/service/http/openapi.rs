@@ -13,7 +13,7 @@ use utoipa::{Modify, OpenApi};
 use super::handlers::{self, RegisterAnswer, SceneJson};
 use super::routes::{Access, BodyKind, ROUTES};
 use super::viewer;
-use crate::service::convert::{Deleted, ErrorBody, InstanceJson, ModelList, RegisterJson};
+use crate::service::convert::{Deleted, ErrorBody, InstanceJson, ModelList, RegisterJson, ServedJson};
 use crate::service::info::{NetworkInfo, ServerInfo};
 use crate::service::registry::{ModelStatus, ModelView};
 
@@ -27,6 +27,7 @@ use crate::service::registry::{ModelStatus, ModelView};
         handlers::get_model,
         handlers::delete_model,
         handlers::register,
+        handlers::register_several,
         handlers::healthz,
         handlers::readyz,
         handlers::metrics_text,
@@ -43,6 +44,7 @@ use crate::service::registry::{ModelStatus, ModelView};
         RegisterJson,
         SceneJson,
         InstanceJson,
+        ServedJson,
         ErrorBody,
         ServerInfo,
         NetworkInfo

@@ -81,6 +81,7 @@ pub const ROUTES: &[Route] = &[
     r("PUT", "/v1/models/{id}", Access::Admin, BodyKind::Upload, || put(handlers::upload_model)),
     r("DELETE", "/v1/models/{id}", Access::Admin, BodyKind::None, || delete(handlers::delete_model)),
     r("POST", "/v1/models/{id}/register", Access::Client, BodyKind::Scene, || post(handlers::register)),
+    r("POST", "/v1/register", Access::Client, BodyKind::Scene, || post(handlers::register_several)),
     r("GET", "/v1/models/{id}/points", Access::Client, BodyKind::None, || get(viewer::model_points)),
     r("POST", "/v1/scenes/decode", Access::Client, BodyKind::Scene, || post(viewer::decode_scene)),
 ];
