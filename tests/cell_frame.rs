@@ -353,3 +353,160 @@ fn a_symmetric_part_gets_the_same_pose_in_every_rescan() {
     }
     assert!(compared + 2 >= 2 * first.instances.len(), "only {compared} instances found again");
 }
+
+/// `PUT /v1/cameras/{id}` stores a camera's calibration once; `camera=ID` on register stands
+/// for its pose, region of interest, intrinsics, depth scale and units, on both protocols and
+/// across a restart.
+#[test]
+fn a_named_camera_stands_for_its_calibration() {
+    let tmp = tempfile::tempdir().unwrap();
+    let set = SynthSet::make(&tmp.path().join("set"), 1, 13);
+    let scene_name = &set.scenes()[0];
+    let gt = BenchSet::open(&set.root).unwrap().scenes[0].read_gt().unwrap();
+    let block = gt.camera.clone().expect("a camera block");
+    let data = tmp.path().join("data");
+    let mut server = Server::start_ready(&data, &[]);
+    upload_ready(server.http, "nut", &set.model_bytes());
+    let scan = read_cloud(&set.scene_path(scene_name), &ReadOptions::default()).unwrap();
+    let xyz_mm =
+        pack_xyz_f32(&scan.points.iter().map(|p| Point3::from(p.coords * 1000.0)).collect::<Vec<_>>());
+    // The camera in millimetres, as a cell's calibration would give it: camera -> bin frame.
+    let t_cam_world = block.t_cam_world.clone().expect("T_cam_world");
+    let mut pose = pose_to_row_major(&pose_from_row_major(&t_cam_world).unwrap().inverse()).to_vec();
+    for i in [3, 7, 11] {
+        pose[i] *= 1000.0;
+    }
+    let inner: Vec<f64> = gt.scene.as_ref().unwrap()["bin_inner_xyz_m"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() * 1000.0)
+        .collect();
+    let roi = vec![-inner[0] / 2.0, -inner[1] / 2.0, -1.0, inner[0] / 2.0, inner[1] / 2.0, inner[2] + 500.0];
+    let k = &block.k;
+    let intrinsics = vec![k[0], k[4], k[2], k[5]];
+    let record = serde_json::json!({"pose": pose, "roi": roi, "intrinsics": intrinsics, "depth_scale": 1e-4, "units": "mm"});
+    let put = |body: &[u8]| http_request(server.http, "PUT", "/v1/cameras/cell1", &[], body).unwrap();
+    let r = put(record.to_string().as_bytes());
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["units"], "mm");
+    let updated = r.json()["updated"].as_str().unwrap().to_string();
+
+    // Stored calibration == the same calibration sent with the request.
+    let rt = runtime();
+    let c = rt.block_on(server.client());
+    let register = |req| rt.block_on(c.clone().register(req)).expect("Register").into_inner();
+    let sent = register(with_options(
+        "nut",
+        xyz_mm.clone(),
+        proto::RegisterOptions {
+            units: "mm".into(),
+            camera_pose: pose.clone(),
+            roi: roi.clone(),
+            ..Default::default()
+        },
+    ));
+    let named = register(with_options(
+        "nut",
+        xyz_mm.clone(),
+        proto::RegisterOptions { camera: "cell1".into(), ..Default::default() },
+    ));
+    assert!(sent.instances.len() >= 2, "{} instances", sent.instances.len());
+    assert_eq!((named.frame.as_str(), named.units.as_str()), ("base", "mm"));
+    assert_eq!(named.outside_roi_points, sent.outside_roi_points);
+    assert!(named.outside_roi_points > 0, "the stored ROI drops nothing");
+    assert_eq!(named.instances.len(), sent.instances.len());
+    for (a, b) in named.instances.iter().zip(&sent.instances) {
+        assert!(
+            a.pose.iter().zip(&b.pose).all(|(x, y)| (x - y).abs() < 1e-9),
+            "{:?} vs {:?}",
+            a.pose,
+            b.pose
+        );
+    }
+    let r = http_request(
+        server.http,
+        "POST",
+        "/v1/models/nut/register?encoding=xyz-f32&camera=cell1",
+        &[],
+        &xyz_mm,
+    )
+    .unwrap();
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["instances"].as_array().unwrap().len(), sent.instances.len());
+    // A depth image from that camera needs no intrinsics of its own: the camera's apply.
+    let counts = render_depth(&scan.points, k, block.width, block.height, 1e-4);
+    let png = focusreg::cloud::encode_png16(block.width, block.height, &counts);
+    let r = http_request(
+        server.http,
+        "POST",
+        "/v1/models/nut/register?encoding=depth-png&camera=cell1",
+        &[],
+        &png,
+    )
+    .unwrap();
+    assert_eq!(r.status, 200, "{}", r.text());
+    let n = r.json()["instances"].as_array().unwrap().len();
+    assert!(n.abs_diff(sent.instances.len()) <= 1, "{n} instances from the PNG, {}", sent.instances.len());
+
+    // What is refused, and refused without touching the stored camera.
+    let path = |q: &str| format!("/v1/models/nut/register?encoding=xyz-f32&{q}");
+    let r = http_request(server.http, "POST", &path("camera=nope"), &[], &xyz_mm).unwrap();
+    assert_eq!(r.status, 404, "{}", r.text());
+    assert!(r.text().contains("camera 'nope' not found"), "{}", r.text());
+    let both = format!(
+        "camera=cell1&camera_pose={}",
+        pose.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",")
+    );
+    let r = http_request(server.http, "POST", &path(&both), &[], &xyz_mm).unwrap();
+    assert_eq!((r.status, r.error_kind()), (400, "invalid_argument".to_string()), "{}", r.text());
+    for bad in [
+        r#"{"pose": [1,0,0,0, 0,1,0,0, 0,0,3,0, 0,0,0,1]}"#.to_string(),
+        r#"{"intrinsics": [600, 600, 320]}"#.to_string(),
+        r#"{"roi": [1, 1, 1, 0, 0, 0]}"#.to_string(),
+        r#"{"units": "furlong"}"#.to_string(),
+        r#"{"intrinsic": [600, 600, 320, 240]}"#.to_string(),
+        "not json".to_string(),
+    ] {
+        let r = put(bad.as_bytes());
+        assert_eq!((r.status, r.error_kind()), (400, "invalid_argument".to_string()), "{bad}: {}", r.text());
+    }
+    let r = put(&vec![b' '; 100 << 10]);
+    assert_eq!(r.status, 413, "{}", r.text());
+    let r = http_get(server.http, "/v1/cameras/cell1").unwrap();
+    assert_eq!(r.json()["updated"], updated.as_str(), "a refused PUT changed the camera");
+    let r = http_get(server.http, "/v1/cameras").unwrap();
+    assert_eq!(r.json()["cameras"][0]["id"], "cell1");
+    let g = rt
+        .block_on(c.clone().get_camera(proto::GetCameraRequest { id: "cell1".into() }))
+        .unwrap()
+        .into_inner();
+    assert_eq!((g.pose, g.units.as_str()), (pose.clone(), "mm"));
+    drop(c);
+
+    // Killed and started again: the camera is still there and still applies.
+    server.kill();
+    let server = Server::start_ready(&data, &[]);
+    wait_model_ready(server.http, "nut");
+    let c = rt.block_on(server.client());
+    let again = rt
+        .block_on(c.clone().register(with_options(
+            "nut",
+            xyz_mm.clone(),
+            proto::RegisterOptions { camera: "cell1".into(), ..Default::default() },
+        )))
+        .unwrap()
+        .into_inner();
+    assert_eq!(again.instances.len(), sent.instances.len());
+    let r = http_request(server.http, "DELETE", "/v1/cameras/cell1", &[], b"").unwrap();
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(http_get(server.http, "/v1/cameras/cell1").unwrap().status, 404);
+    let e = rt
+        .block_on(c.clone().register(with_options(
+            "nut",
+            xyz_mm,
+            proto::RegisterOptions { camera: "cell1".into(), ..Default::default() },
+        )))
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::NotFound, "{e:?}");
+}

@@ -34,6 +34,8 @@ fn the_python_example_uploads_and_registers_against_a_real_server() {
             "nut",
             "--sort",
             "height",
+            "--camera-id",
+            "cell1",
         ])
         .arg("--model-file")
         .arg(set.model_path())
@@ -52,11 +54,13 @@ fn the_python_example_uploads_and_registers_against_a_real_server() {
     let instances = |source: &str| -> Vec<&serde_json::Value> {
         lines.iter().filter(|l| l["source"] == source && l.get("pose").is_some()).collect()
     };
-    let (file, numpy) = (instances("file"), instances("numpy"));
+    let (file, numpy, camera) = (instances("file"), instances("numpy"), instances("camera"));
     assert!(file.len() >= 2, "{} instances from the file", file.len());
     assert_eq!(file.len(), numpy.len(), "file and numpy array give different answers");
-    // The same scene either way: the same poses, highest first (camera frame: nearest first).
-    for (a, b) in file.iter().zip(&numpy) {
+    assert_eq!(file.len(), camera.len(), "the named camera gives a different answer");
+    assert!(file.iter().all(|l| l["model_id"] == "nut"), "instances name their model");
+    // The same scene each way: the same poses, highest first (camera frame: nearest first).
+    for (a, b) in file.iter().zip(&numpy).chain(file.iter().zip(&camera)) {
         let (pa, pb) = (a["pose"].as_array().unwrap(), b["pose"].as_array().unwrap());
         assert_eq!(pa.len(), 16);
         let diff = pa

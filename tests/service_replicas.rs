@@ -140,6 +140,20 @@ fn two_replicas_share_uploads_deletes_and_survive_restarts() {
     assert!(logs.contains("models=1 resumed=0"), "nothing to recompute after a restart:\n{logs}");
     assert_same_result(&from_a, &register(&rt, &b, "nut", &scene), 0.0, "restarted replica B");
 
+    // A named camera stored on B applies on A at once (read from the store on every use),
+    // and a recalibration too.
+    let put = |s: &Server, units: &str| {
+        let body = format!(r#"{{"units": "{units}", "roi": [-10, -10, 0, 10, 10, 10]}}"#);
+        let r = http_request(s.http, "PUT", "/v1/cameras/cell1", &[], body.as_bytes()).unwrap();
+        assert_eq!(r.status, 200, "{}", r.text());
+    };
+    put(&b, "mm");
+    assert_eq!(http_get(a.http, "/v1/cameras/cell1").unwrap().json()["units"], "mm");
+    put(&b, "cm");
+    assert_eq!(http_get(a.http, "/v1/cameras").unwrap().json()["cameras"][0]["units"], "cm");
+    assert_eq!(http_request(a.http, "DELETE", "/v1/cameras/cell1", &[], &[]).unwrap().status, 200);
+    assert_eq!(http_get(b.http, "/v1/cameras/cell1").unwrap().status, 404);
+
     // A re-upload on B: A moves to version 2 as well.
     http_upload(b.http, "nut", &set.model_bytes());
     wait_model_ready(b.http, "nut");

@@ -62,13 +62,50 @@ enum ClientCommand {
         frame: super::common::FrameArgs,
         #[command(flatten)]
         encoding: super::common::SceneArgs,
+        /// A named camera (`focusreg client camera put`): its pose, ROI, intrinsics, depth scale
+        /// and units apply where this command gives none.
+        #[arg(long)]
+        camera: Option<String>,
     },
+    /// Named cameras: calibration stored once on the server.
+    #[command(subcommand)]
+    Camera(CameraCommand),
     /// List the registry's models.
     List,
     /// Show one model.
     Get { id: String },
     /// Delete a model.
     Delete { id: String },
+}
+
+#[derive(Subcommand, Debug)]
+enum CameraCommand {
+    /// Store (or replace) camera ID.
+    Put {
+        id: String,
+        /// Camera -> robot base: 16 comma-separated numbers, row-major, translation in `--units`.
+        #[arg(long, allow_hyphen_values = true)]
+        pose: Option<String>,
+        /// Depth images: `fx,fy,cx,cy` in pixels.
+        #[arg(long)]
+        intrinsics: Option<String>,
+        /// Depth images: metres per count.
+        #[arg(long)]
+        depth_scale: Option<f64>,
+        /// Region of interest in the output frame: `xmin,ymin,zmin,xmax,ymax,zmax`.
+        #[arg(long, allow_hyphen_values = true)]
+        roi: Option<String>,
+        /// Units of the camera's scans, of `--pose`'s translation and of `--roi`.
+        #[arg(long, default_value = "")]
+        units: String,
+    },
+    Get {
+        id: String,
+    },
+    List,
+    Delete {
+        id: String,
+    },
 }
 
 /// Chunk size of streamed uploads and scenes.
@@ -130,6 +167,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 timeout_ms,
                 frame,
                 encoding,
+                camera,
             } => {
                 // Checked here as the server would, so that a typo fails before the upload.
                 frame.frame()?;
@@ -155,6 +193,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                         camera_pose: numbers("camera_pose", &frame.camera_pose)?,
                         roi: numbers("roi", &frame.roi)?,
                         sort: frame.sort.clone(),
+                        camera: camera.unwrap_or_default(),
                         depth: (!encoding.is_file())
                             .then(|| {
                                 encoding.depth().map(|d| proto::DepthImage {
@@ -178,6 +217,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
                 let r = client.register_stream(req).await?.into_inner();
                 println!("{}", serde_json::to_string_pretty(&response_json(&r))?);
+            }
+            ClientCommand::Camera(cmd) => {
+                let numbers = |what: &str, v: &Option<String>| {
+                    focusreg::service::convert::numbers_by_name(what, v.as_deref().unwrap_or(""))
+                };
+                let shown = match cmd {
+                    CameraCommand::Put { id, pose, intrinsics, depth_scale, roi, units } => {
+                        let c = proto::Camera {
+                            id,
+                            pose: numbers("pose", &pose)?,
+                            intrinsics: numbers("intrinsics", &intrinsics)?,
+                            depth_scale: depth_scale.unwrap_or(0.0),
+                            roi: numbers("roi", &roi)?,
+                            units,
+                            updated: String::new(),
+                        };
+                        camera_json(&client.put_camera(c).await?.into_inner())
+                    }
+                    CameraCommand::Get { id } => {
+                        camera_json(&client.get_camera(proto::GetCameraRequest { id }).await?.into_inner())
+                    }
+                    CameraCommand::List => {
+                        let r = client.list_cameras(proto::ListCamerasRequest {}).await?.into_inner();
+                        serde_json::Value::Array(r.cameras.iter().map(camera_json).collect())
+                    }
+                    CameraCommand::Delete { id } => {
+                        client.delete_camera(proto::DeleteCameraRequest { id: id.clone() }).await?;
+                        serde_json::json!({"deleted": id})
+                    }
+                };
+                println!("{}", serde_json::to_string_pretty(&shown)?);
             }
             ClientCommand::List => {
                 let r = client.list_models(proto::ListModelsRequest {}).await?.into_inner();
@@ -210,6 +280,13 @@ fn info_json(i: &proto::ModelInfo) -> serde_json::Value {
         "num_faces": i.num_faces, "num_samples": i.num_samples, "feature_version": i.feature_version,
         "created": i.created, "pending_version": i.pending_version, "source_format": i.source_format,
         "units": i.units,
+    })
+}
+
+fn camera_json(c: &proto::Camera) -> serde_json::Value {
+    serde_json::json!({
+        "id": c.id, "pose": c.pose, "intrinsics": c.intrinsics, "depth_scale": c.depth_scale, "roi": c.roi,
+        "units": c.units, "updated": c.updated,
     })
 }
 

@@ -9,6 +9,7 @@ use bytes::Bytes;
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use super::cameras::{Camera, CameraParts, CameraSpec};
 use super::dispatcher::{RegisterCall, RegisterReply};
 use super::error::ServiceError;
 use super::info::{NetworkInfo, ServerInfo};
@@ -227,36 +228,79 @@ pub fn non_finite_from_proto(v: i32) -> Result<NonFinite, ServiceError> {
     }
 }
 
-pub fn options_from_proto(o: Option<proto::RegisterOptions>) -> Result<CallOptions, ServiceError> {
+/// The options of a request; its frame from `camera` (the request's camera parts, completed
+/// by its named camera).
+pub fn options_from_proto(
+    o: Option<proto::RegisterOptions>,
+    camera: &CameraParts,
+) -> Result<CallOptions, ServiceError> {
     let o = o.unwrap_or_default();
     Ok(CallOptions {
         max_instances: (o.max_instances > 0).then_some(o.max_instances as usize),
         min_confidence: o.min_confidence,
         method: method_from_proto(o.method)?,
         non_finite: non_finite_from_proto(o.non_finite)?,
-        frame: frame_from_parts(&o.units, &o.camera_pose, &o.roi)?,
+        frame: camera.frame()?,
         sort: sort_by_name(&o.sort)?,
     })
 }
 
-/// The depth-image part of `RegisterOptions`.
-pub fn depth_parts(o: Option<&proto::RegisterOptions>) -> DepthParts {
-    let d = o.and_then(|o| o.depth.clone()).unwrap_or_default();
-    DepthParts { intrinsics: d.intrinsics, depth_scale_m: d.depth_scale, width: d.width, height: d.height }
+/// What `RegisterOptions` says about the camera (before a named camera completes it).
+pub fn camera_parts_from_proto(o: Option<&proto::RegisterOptions>) -> CameraParts {
+    let o = o.cloned().unwrap_or_default();
+    let d = o.depth.unwrap_or_default();
+    CameraParts {
+        units: o.units,
+        camera_pose: o.camera_pose,
+        roi: o.roi,
+        depth: DepthParts {
+            intrinsics: d.intrinsics,
+            depth_scale_m: d.depth_scale,
+            width: d.width,
+            height: d.height,
+        },
+    }
 }
 
-/// The scene of a unary request; depth images are read with `options`' depth and units.
+/// A camera as the API sends it.
+pub fn camera_to_proto(c: &Camera) -> proto::Camera {
+    let s = &c.spec;
+    proto::Camera {
+        id: c.id.clone(),
+        pose: s.pose.clone().unwrap_or_default(),
+        intrinsics: s.intrinsics.clone().unwrap_or_default(),
+        depth_scale: s.depth_scale.unwrap_or(0.0),
+        roi: s.roi.clone().unwrap_or_default(),
+        units: s.units.clone().unwrap_or_default(),
+        updated: c.updated.clone(),
+    }
+}
+
+/// The id and spec of a camera sent to be stored (empty parts: none).
+pub fn camera_from_proto(c: proto::Camera) -> (String, CameraSpec) {
+    let some = |v: Vec<f64>| (!v.is_empty()).then_some(v);
+    let spec = CameraSpec {
+        pose: some(c.pose),
+        intrinsics: some(c.intrinsics),
+        depth_scale: (c.depth_scale != 0.0).then_some(c.depth_scale),
+        roi: some(c.roi),
+        units: (!c.units.is_empty()).then_some(c.units),
+    };
+    (c.id, spec)
+}
+
+/// The scene of a unary request; depth images are read with `depth` and the call's units.
 pub fn scene_from_proto(
     scene: Option<proto::register_request::Scene>,
-    options: Option<&proto::RegisterOptions>,
+    depth: &DepthParts,
     call: &CallOptions,
 ) -> Result<SceneInput, ServiceError> {
     use proto::register_request::Scene;
     match scene {
         Some(Scene::XyzF32(b)) => Ok(SceneInput::XyzF32(b)),
         Some(Scene::File(b)) => Ok(SceneInput::File(b)),
-        Some(Scene::DepthPng(b)) => depth_scene(b, true, &depth_parts(options), call.frame.units),
-        Some(Scene::DepthF32(b)) => depth_scene(b, false, &depth_parts(options), call.frame.units),
+        Some(Scene::DepthPng(b)) => depth_scene(b, true, depth, call.frame.units),
+        Some(Scene::DepthF32(b)) => depth_scene(b, false, depth, call.frame.units),
         None => {
             Err(ServiceError::InvalidArgument("no scene: set xyz_f32, file, depth_png or depth_f32".into()))
         }
@@ -266,18 +310,14 @@ pub fn scene_from_proto(
 pub fn streamed_scene(
     encoding: i32,
     data: Bytes,
-    options: Option<&proto::RegisterOptions>,
+    depth: &DepthParts,
     call: &CallOptions,
 ) -> Result<SceneInput, ServiceError> {
     match proto::SceneEncoding::try_from(encoding) {
         Ok(proto::SceneEncoding::Unspecified | proto::SceneEncoding::XyzF32) => Ok(SceneInput::XyzF32(data)),
         Ok(proto::SceneEncoding::File) => Ok(SceneInput::File(data)),
-        Ok(proto::SceneEncoding::DepthPng) => {
-            depth_scene(data, true, &depth_parts(options), call.frame.units)
-        }
-        Ok(proto::SceneEncoding::DepthF32) => {
-            depth_scene(data, false, &depth_parts(options), call.frame.units)
-        }
+        Ok(proto::SceneEncoding::DepthPng) => depth_scene(data, true, depth, call.frame.units),
+        Ok(proto::SceneEncoding::DepthF32) => depth_scene(data, false, depth, call.frame.units),
         Err(_) => Err(ServiceError::InvalidArgument(format!("unknown encoding {encoding}"))),
     }
 }

@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot, watch};
 
+use super::cameras::{Camera, CameraParts, CameraSpec, Cameras};
 use super::convert::CallOptions;
 use super::error::ServiceError;
 use super::executor::{Done, Executor, Lane, Reply};
@@ -102,6 +103,7 @@ pub const MAX_MODELS_PER_REQUEST: usize = 8;
 
 pub struct Dispatcher {
     registry: Arc<Registry>,
+    cameras: Arc<Cameras>,
     pipeline: Arc<Pipeline>,
     executor: Arc<Executor>,
     admission: Arc<Semaphore>,
@@ -131,6 +133,7 @@ impl Dispatcher {
     ) -> Self {
         let (health, _) = watch::channel(Health::Starting);
         Self {
+            cameras: Arc::new(Cameras::new(registry.store())),
             registry,
             pipeline,
             executor,
@@ -406,6 +409,47 @@ impl Dispatcher {
         .map_err(|e| ServiceError::Internal(format!("delete task: {e}")))?
     }
 
+    /// Stores (replacing) a named camera.
+    #[tracing::instrument(name = "put_camera", skip_all, fields(camera = %id))]
+    pub async fn put_camera(&self, id: String, spec: CameraSpec) -> Result<Camera, ServiceError> {
+        let _admitted = self.admit()?;
+        self.on_cameras(move |c| c.put(&id, spec)).await
+    }
+
+    pub async fn get_camera(&self, id: String) -> Result<Camera, ServiceError> {
+        self.on_cameras(move |c| c.get(&id)).await
+    }
+
+    pub async fn list_cameras(&self) -> Result<Vec<Camera>, ServiceError> {
+        self.on_cameras(|c| c.list()).await
+    }
+
+    #[tracing::instrument(name = "delete_camera", skip_all, fields(camera = %id))]
+    pub async fn delete_camera(&self, id: String) -> Result<(), ServiceError> {
+        let _admitted = self.admit()?;
+        self.on_cameras(move |c| c.delete(&id)).await
+    }
+
+    /// A request's camera parts completed by the named camera `camera` (none: as they are).
+    pub async fn with_camera(&self, camera: &str, parts: CameraParts) -> Result<CameraParts, ServiceError> {
+        if camera.is_empty() {
+            return Ok(parts);
+        }
+        let stored = self.get_camera(camera.to_string()).await?;
+        parts.with_camera(camera, &stored.spec)
+    }
+
+    /// Runs a camera store call on a blocking thread (files, the PostgreSQL client).
+    async fn on_cameras<T: Send + 'static>(
+        &self,
+        f: impl FnOnce(&Cameras) -> Result<T, ServiceError> + Send + 'static,
+    ) -> Result<T, ServiceError> {
+        let cameras = Arc::clone(&self.cameras);
+        tokio::task::spawn_blocking(move || f(&cameras))
+            .await
+            .map_err(|e| ServiceError::Internal(format!("camera task: {e}")))?
+    }
+
     /// Runs one small registration of a built-in part through both lanes and every stage
     /// `auto` runs (the focusing network included), so that the first real request does not
     /// pay for cold caches and a broken build fails at start. Kept small (a one-part scene at
@@ -645,7 +689,7 @@ mod tests {
             match dispatcher.get_model("nut").map(|v| v.status) {
                 Ok(ModelStatus::Ready) => break,
                 Ok(ModelStatus::Pending) => {}
-                Err(ServiceError::NotFound(_)) => {} // not stored yet
+                Err(ServiceError::NotFound { .. }) => {} // not stored yet
                 other => panic!("{other:?}"),
             }
             assert!(t0.elapsed() < Duration::from_secs(60), "the dropped upload stayed pending");

@@ -14,8 +14,9 @@ pub enum ServiceError {
     /// Malformed input: bad file, NaN points, bad id, bad option.
     #[error("{0}")]
     InvalidArgument(String),
-    #[error("model '{0}' not found")]
-    NotFound(String),
+    /// No model (or camera, ...) of that id.
+    #[error("{what} '{id}' not found")]
+    NotFound { what: &'static str, id: String },
     /// A conflicting operation is under way (an upload of the same id still being prepared).
     #[error("{0}")]
     AlreadyExists(String),
@@ -55,11 +56,15 @@ pub enum ServiceError {
 }
 
 impl ServiceError {
+    pub fn model_not_found(id: &str) -> Self {
+        ServiceError::NotFound { what: "model", id: id.to_string() }
+    }
+
     /// HTTP status of each kind.
     pub fn http_status(&self) -> StatusCode {
         match self {
             ServiceError::InvalidArgument(_) => StatusCode::BAD_REQUEST,
-            ServiceError::NotFound(_) => StatusCode::NOT_FOUND,
+            ServiceError::NotFound { .. } => StatusCode::NOT_FOUND,
             ServiceError::AlreadyExists(_) => StatusCode::CONFLICT,
             ServiceError::NotReady { .. } => StatusCode::CONFLICT,
             ServiceError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
@@ -81,7 +86,7 @@ impl ServiceError {
     pub fn grpc_code(&self) -> tonic::Code {
         match self {
             ServiceError::InvalidArgument(_) => tonic::Code::InvalidArgument,
-            ServiceError::NotFound(_) => tonic::Code::NotFound,
+            ServiceError::NotFound { .. } => tonic::Code::NotFound,
             ServiceError::AlreadyExists(_) => tonic::Code::AlreadyExists,
             ServiceError::NotReady { .. } => tonic::Code::FailedPrecondition,
             ServiceError::TooLarge { .. } => tonic::Code::ResourceExhausted,
@@ -110,7 +115,7 @@ impl ServiceError {
     pub fn kind(&self) -> &'static str {
         match self {
             ServiceError::InvalidArgument(_) => "invalid_argument",
-            ServiceError::NotFound(_) => "not_found",
+            ServiceError::NotFound { .. } => "not_found",
             ServiceError::AlreadyExists(_) => "already_exists",
             ServiceError::NotReady { .. } => "not_ready",
             ServiceError::TooLarge { .. } => "too_large",
@@ -195,7 +200,7 @@ mod tests {
     fn every_kind_maps_to_the_documented_pair() {
         let cases = [
             (ServiceError::InvalidArgument("x".into()), 400, tonic::Code::InvalidArgument),
-            (ServiceError::NotFound("m".into()), 404, tonic::Code::NotFound),
+            (ServiceError::model_not_found("m"), 404, tonic::Code::NotFound),
             (ServiceError::AlreadyExists("m".into()), 409, tonic::Code::AlreadyExists),
             (
                 ServiceError::NotReady { id: "m".into(), state: "pending".into() },

@@ -10,9 +10,10 @@ use tokio_stream::StreamExt;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::auth::{ApiKeys, Role};
+use super::cameras::CameraParts;
 use super::convert::{
-    format_by_name, model_ids, model_info, options_from_proto, register_response, scene_from_proto,
-    server_info, streamed_scene, units_by_name,
+    camera_from_proto, camera_parts_from_proto, camera_to_proto, format_by_name, model_ids, model_info,
+    options_from_proto, register_response, scene_from_proto, server_info, streamed_scene, units_by_name,
 };
 use super::dispatcher::Dispatcher;
 use super::error::{KIND_HEADER, ServiceError};
@@ -31,7 +32,7 @@ pub struct GrpcApi {
 }
 
 /// The RPCs and the role each needs when API keys are configured.
-pub const RPCS: [(&str, Role); 7] = [
+pub const RPCS: [(&str, Role); 11] = [
     ("Register", Role::Client),
     ("RegisterStream", Role::Client),
     ("ListModels", Role::Client),
@@ -39,6 +40,11 @@ pub const RPCS: [(&str, Role); 7] = [
     ("GetInfo", Role::Client),
     ("DeleteModel", Role::Admin),
     ("UploadModel", Role::Admin),
+    // A camera's pose decides where the robot goes: changing it is an admin's.
+    ("PutCamera", Role::Admin),
+    ("GetCamera", Role::Client),
+    ("ListCameras", Role::Client),
+    ("DeleteCamera", Role::Admin),
 ];
 
 /// The RPC of a request path and the role it needs; unknown methods need the client role
@@ -265,8 +271,9 @@ impl RegistrationService for GrpcApi {
     ) -> Result<Response<proto::RegisterResponse>, Status> {
         let deadline = deadline_of(&req);
         let m = req.into_inner();
-        let options = options_from_proto(m.options.clone())?;
-        let scene = scene_from_proto(m.scene, m.options.as_ref(), &options)?;
+        let parts = self.camera_parts(m.options.as_ref()).await?;
+        let options = options_from_proto(m.options.clone(), &parts)?;
+        let scene = scene_from_proto(m.scene, &parts.depth, &options)?;
         let call = options.call(model_ids(m.model_id, m.model_ids), scene, deadline);
         let reply = self.dispatcher.register(call).await?;
         Ok(Response::new(register_response(&reply)))
@@ -290,8 +297,9 @@ impl RegistrationService for GrpcApi {
             },
         )
         .await?;
-        let options = options_from_proto(header.options.clone())?;
-        let scene = streamed_scene(header.encoding, data, header.options.as_ref(), &options)?;
+        let parts = self.camera_parts(header.options.as_ref()).await?;
+        let options = options_from_proto(header.options.clone(), &parts)?;
+        let scene = streamed_scene(header.encoding, data, &parts.depth, &options)?;
         let call = options.call(model_ids(header.model_id, header.model_ids), scene, deadline);
         let reply = self.dispatcher.register(call).await?;
         Ok(Response::new(register_response(&reply)))
@@ -351,6 +359,44 @@ impl RegistrationService for GrpcApi {
     ) -> Result<Response<proto::ServerInfo>, Status> {
         Ok(Response::new(server_info(self.dispatcher.info())))
     }
+
+    async fn put_camera(&self, req: Request<proto::Camera>) -> Result<Response<proto::Camera>, Status> {
+        let (id, spec) = camera_from_proto(req.into_inner());
+        let c = self.dispatcher.put_camera(id, spec).await?;
+        Ok(Response::new(camera_to_proto(&c)))
+    }
+
+    async fn get_camera(
+        &self,
+        req: Request<proto::GetCameraRequest>,
+    ) -> Result<Response<proto::Camera>, Status> {
+        let c = self.dispatcher.get_camera(req.into_inner().id).await?;
+        Ok(Response::new(camera_to_proto(&c)))
+    }
+
+    async fn list_cameras(
+        &self,
+        _: Request<proto::ListCamerasRequest>,
+    ) -> Result<Response<proto::ListCamerasResponse>, Status> {
+        let cameras = self.dispatcher.list_cameras().await?.iter().map(camera_to_proto).collect();
+        Ok(Response::new(proto::ListCamerasResponse { cameras }))
+    }
+
+    async fn delete_camera(
+        &self,
+        req: Request<proto::DeleteCameraRequest>,
+    ) -> Result<Response<proto::DeleteCameraResponse>, Status> {
+        self.dispatcher.delete_camera(req.into_inner().id).await?;
+        Ok(Response::new(proto::DeleteCameraResponse { deleted: true }))
+    }
+}
+
+impl GrpcApi {
+    /// The camera parts of a request's options, completed by its named camera.
+    async fn camera_parts(&self, o: Option<&proto::RegisterOptions>) -> Result<CameraParts, ServiceError> {
+        let name = o.map(|o| o.camera.clone()).unwrap_or_default();
+        self.dispatcher.with_camera(&name, camera_parts_from_proto(o)).await
+    }
 }
 
 #[cfg(test)]
@@ -380,7 +426,8 @@ mod tests {
         listed.sort();
         assert_eq!(declared, listed, "RPCS and the proto disagree");
         for (rpc, role) in RPCS {
-            assert_eq!(role == Role::Admin, matches!(rpc, "UploadModel" | "DeleteModel"), "{rpc}");
+            let admin = matches!(rpc, "UploadModel" | "DeleteModel" | "PutCamera" | "DeleteCamera");
+            assert_eq!(role == Role::Admin, admin, "{rpc}");
         }
         assert_eq!(rpc_of("/focusreg.v1.RegistrationService/GetInfo"), ("GetInfo", Role::Client));
         assert_eq!(rpc_of("/focusreg.v1.RegistrationService/Nope").0, "unknown");

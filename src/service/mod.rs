@@ -7,6 +7,7 @@
 //! dispatcher.rs       admission, deadlines, registry calls, staged registration
 //! executor.rs         the worker pool: two lanes (scene, match), typed jobs, job hygiene
 //! registry.rs         models: versions, background preparation, snapshot swap
+//! cameras.rs          named cameras: stored calibration a request names with camera=ID
 //! store.rs            where models persist (local data directory)
 //! pg_store.rs         the store shared by many replicas (PostgreSQL, pooled, TLS, LISTEN/NOTIFY)
 //! listener.rs         accept loops: connection caps, read timeouts, TLS handshakes
@@ -15,6 +16,7 @@
 //! ```
 
 pub mod auth;
+pub mod cameras;
 pub mod config;
 pub mod convert;
 pub mod dispatcher;

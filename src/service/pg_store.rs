@@ -13,7 +13,8 @@
 //! learn of it when it commits; [`watch`] listens for it, with a periodic poll as the fallback
 //! for a lost notification or connection. The replica that received an upload computes and
 //! stores its features; the others load them rather than computing them again.
-//! `focusreg_model_extras` holds what the networks computed from a version.
+//! `focusreg_model_extras` holds what the networks computed from a version, `focusreg_cameras`
+//! the named cameras (read on every use, so a recalibration reaches every replica at once).
 //!
 //! Connections come from a pool (r2d2), so the registry's store calls from several blocking
 //! threads do not queue behind one connection, and go over TLS as the URL's `sslmode` says,
@@ -59,6 +60,10 @@ CREATE TABLE IF NOT EXISTS focusreg_model_extras (
     bytes BYTEA NOT NULL,
     PRIMARY KEY (id, version, name),
     FOREIGN KEY (id, version) REFERENCES focusreg_model_versions (id, version) ON DELETE CASCADE
+);
+CREATE TABLE IF NOT EXISTS focusreg_cameras (
+    id TEXT PRIMARY KEY,
+    record BYTEA NOT NULL
 );";
 
 /// Serialises schema creation among replicas starting together (an arbitrary constant).
@@ -385,6 +390,32 @@ impl ModelStore for PgStore {
 
     fn shared(&self) -> bool {
         true
+    }
+
+    fn put_camera(&self, id: &str, record: &[u8]) -> Result<(), StoreError> {
+        self.with(|c| {
+            c.execute(
+                "INSERT INTO focusreg_cameras (id, record) VALUES ($1, $2)
+                 ON CONFLICT (id) DO UPDATE SET record = EXCLUDED.record",
+                &[&id, &record],
+            )
+        })
+        .map(|_| ())
+    }
+
+    fn load_camera(&self, id: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        let row = self.with(|c| c.query_opt("SELECT record FROM focusreg_cameras WHERE id = $1", &[&id]))?;
+        Ok(row.map(|r| r.get::<_, Vec<u8>>(0)))
+    }
+
+    fn list_cameras(&self) -> Result<Vec<(String, Vec<u8>)>, StoreError> {
+        let rows = self.with(|c| c.query("SELECT id, record FROM focusreg_cameras ORDER BY id", &[]))?;
+        Ok(rows.into_iter().map(|r| (r.get(0), r.get(1))).collect())
+    }
+
+    fn delete_camera(&self, id: &str) -> Result<bool, StoreError> {
+        let n = self.with(|c| c.execute("DELETE FROM focusreg_cameras WHERE id = $1", &[&id]))?;
+        Ok(n > 0)
     }
 }
 

@@ -194,6 +194,11 @@ pub struct Registry {
 /// Model ids: 1-64 characters of `A-Z a-z 0-9 . _ -`, not starting with `.` or `-`; ids are
 /// directory names in the store, so nothing else (no `/`, no `..`) may get through.
 pub fn validate_id(id: &str) -> Result<(), ServiceError> {
+    validate_id_of("model", id)
+}
+
+/// [`validate_id`] for ids of other things (`what`: "camera").
+pub fn validate_id_of(what: &str, id: &str) -> Result<(), ServiceError> {
     let ok = !id.is_empty()
         && id.len() <= 64
         && !id.starts_with(['.', '-'])
@@ -202,12 +207,12 @@ pub fn validate_id(id: &str) -> Result<(), ServiceError> {
         Ok(())
     } else {
         Err(ServiceError::InvalidArgument(format!(
-            "invalid model id {id:?}: use 1-64 characters of A-Z a-z 0-9 . _ - (not starting with . or -)"
+            "invalid {what} id {id:?}: use 1-64 characters of A-Z a-z 0-9 . _ - (not starting with . or -)"
         )))
     }
 }
 
-fn store_err(e: StoreError) -> ServiceError {
+pub(crate) fn store_err(e: StoreError) -> ServiceError {
     match e {
         StoreError::Conflict(m) => ServiceError::AlreadyExists(m),
         StoreError::Backend(m) => ServiceError::Unavailable(format!("model store: {m}")),
@@ -550,10 +555,15 @@ impl Registry {
     }
 
     /// The served model of `id`.
+    /// The store the registry keeps its models in (named cameras live there too).
+    pub fn store(&self) -> Arc<dyn ModelStore> {
+        Arc::clone(&self.store)
+    }
+
     pub fn get_ready(&self, id: &str) -> Result<Served, ServiceError> {
         validate_id(id)?;
         let snapshot = self.snapshot.load();
-        let r = snapshot.get(id).ok_or_else(|| ServiceError::NotFound(id.to_string()))?;
+        let r = snapshot.get(id).ok_or_else(|| ServiceError::model_not_found(id))?;
         r.serving
             .clone()
             .ok_or_else(|| ServiceError::NotReady { id: id.to_string(), state: status_of(r).name().into() })
@@ -561,11 +571,7 @@ impl Registry {
 
     pub fn get(&self, id: &str) -> Result<ModelView, ServiceError> {
         validate_id(id)?;
-        self.snapshot
-            .load()
-            .get(id)
-            .map(|r| view_of(id, r))
-            .ok_or_else(|| ServiceError::NotFound(id.to_string()))
+        self.snapshot.load().get(id).map(|r| view_of(id, r)).ok_or_else(|| ServiceError::model_not_found(id))
     }
 
     pub fn list(&self) -> Vec<ModelView> {
@@ -579,7 +585,7 @@ impl Registry {
         let lock = self.id_lock(id);
         let _io = lock.lock().unwrap_or_else(|p| p.into_inner());
         let removed = self.publish(|snap, _| snap.remove(id));
-        let Some(removed) = removed else { return Err(ServiceError::NotFound(id.to_string())) };
+        let Some(removed) = removed else { return Err(ServiceError::model_not_found(id)) };
         if let Some(served) = &removed.serving {
             for b in self.branches() {
                 b.forget(&served.model);
@@ -772,7 +778,7 @@ mod tests {
         assert_eq!(served.meta.version, 2);
         assert_eq!(served.model.num_faces, builtin("tee").unwrap().faces.len());
         reg.delete("nut").unwrap();
-        assert!(matches!(reg.get("nut"), Err(ServiceError::NotFound(_))));
+        assert!(matches!(reg.get("nut"), Err(ServiceError::NotFound { .. })));
         let (reg, _) = open().unwrap();
         assert!(reg.list().is_empty());
     }
@@ -858,6 +864,18 @@ mod tests {
         fn set_current(&self, id: &str, version: u64) -> Result<(), StoreError> {
             self.inner.set_current(id, version)
         }
+        fn put_camera(&self, id: &str, record: &[u8]) -> Result<(), StoreError> {
+            self.inner.put_camera(id, record)
+        }
+        fn load_camera(&self, id: &str) -> Result<Option<Vec<u8>>, StoreError> {
+            self.inner.load_camera(id)
+        }
+        fn list_cameras(&self) -> Result<Vec<(String, Vec<u8>)>, StoreError> {
+            self.inner.list_cameras()
+        }
+        fn delete_camera(&self, id: &str) -> Result<bool, StoreError> {
+            self.inner.delete_camera(id)
+        }
         fn remove_version(&self, id: &str, version: u64) -> Result<(), StoreError> {
             self.inner.remove_version(id, version)
         }
@@ -889,7 +907,7 @@ mod tests {
             reg.begin_upload("new", &stl("box"), None, Units::M),
             Err(ServiceError::Internal(_))
         ));
-        assert!(matches!(reg.get("new"), Err(ServiceError::NotFound(_))));
+        assert!(matches!(reg.get("new"), Err(ServiceError::NotFound { .. })));
         assert_eq!(reg.get("nut").unwrap().pending_version, None);
         // The source fits but the features do not: that version fails, version 1 still serves.
         store.sources_fail.store(false, Relaxed);

@@ -11,6 +11,8 @@
 //! <version>/net-<id>   a network's model-branch features of it (learned::feature_cache)
 //! ```
 //!
+//! and `DATA/cameras/<id>.json` per named camera (its pose, intrinsics, region of interest).
+//!
 //! Every file is written to a temporary name, fsynced and renamed, and the directory fsynced,
 //! so a crash leaves either the old or the new file, never a torn one.
 
@@ -98,6 +100,14 @@ pub trait ModelStore: Send + Sync + 'static {
     fn shared(&self) -> bool {
         false
     }
+    /// Stores (replacing) a named camera's record (`cameras::Camera` as JSON).
+    fn put_camera(&self, id: &str, record: &[u8]) -> Result<(), StoreError>;
+    /// A camera's record, `None` when there is none.
+    fn load_camera(&self, id: &str) -> Result<Option<Vec<u8>>, StoreError>;
+    /// Every camera's record, by id.
+    fn list_cameras(&self) -> Result<Vec<(String, Vec<u8>)>, StoreError>;
+    /// Removes a camera; whether there was one.
+    fn delete_camera(&self, id: &str) -> Result<bool, StoreError>;
 }
 
 /// The embedded default: a local data directory.
@@ -264,6 +274,63 @@ impl ModelStore for FsStore {
     fn delete_model(&self, id: &str) -> Result<(), StoreError> {
         self.discard(&self.model_dir(id))
     }
+
+    fn put_camera(&self, id: &str, record: &[u8]) -> Result<(), StoreError> {
+        let dir = self.root.join("cameras");
+        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        write_atomic(&dir.join(camera_file(id)?), record)
+    }
+
+    fn load_camera(&self, id: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        read_optional(&self.root.join("cameras").join(camera_file(id)?))
+    }
+
+    fn list_cameras(&self) -> Result<Vec<(String, Vec<u8>)>, StoreError> {
+        let dir = self.root.join("cameras");
+        let entries = match std::fs::read_dir(&dir) {
+            Ok(e) => e,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(StoreError::Io { path: dir.display().to_string(), source: e }),
+        };
+        let mut out = Vec::new();
+        for e in entries {
+            let e = e.map_err(io(&dir))?;
+            let name = e.file_name().to_string_lossy().into_owned();
+            // Temporary files of interrupted writes start with a dot.
+            let Some(id) = name.strip_suffix(".json").filter(|_| !name.starts_with('.')) else { continue };
+            if let Some(bytes) = read_optional(&e.path())? {
+                out.push((id.to_string(), bytes));
+            }
+        }
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        Ok(out)
+    }
+
+    fn delete_camera(&self, id: &str) -> Result<bool, StoreError> {
+        let dir = self.root.join("cameras");
+        let path = dir.join(camera_file(id)?);
+        match std::fs::remove_file(&path) {
+            Ok(()) => {
+                std::fs::File::open(&dir).and_then(|d| d.sync_all()).map_err(io(&dir))?;
+                Ok(true)
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+            Err(e) => Err(StoreError::Io { path: path.display().to_string(), source: e }),
+        }
+    }
+}
+
+/// The file of a camera: `<id>.json`, the id checked to be a plain file name (the service
+/// validates ids before; this keeps the store safe on its own).
+fn camera_file(id: &str) -> Result<String, StoreError> {
+    let ok = !id.is_empty()
+        && id.len() <= 128
+        && !id.starts_with('.')
+        && id.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b));
+    if !ok {
+        return Err(StoreError::Corrupt { path: id.to_string(), message: "not a valid camera id".into() });
+    }
+    Ok(format!("{id}.json"))
 }
 
 /// A file's bytes, `None` when it does not exist.

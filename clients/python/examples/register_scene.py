@@ -2,9 +2,12 @@
 """Uploads a CAD model, registers a scene and prints every instance as JSON lines.
 
     register_scene.py --server 127.0.0.1:50051 --model-id part --model-file part.stl \
-        --scene scene.ply [--points scene.xyzf32] [--units mm] [--camera-pose 16 numbers]
+        --scene scene.ply [--points scene.xyzf32] [--units mm] [--camera-pose 16 numbers] \
+        [--camera-id cell1]
 
-With --points, the same scene is also sent as a numpy array (packed float32 x, y, z).
+With --points, the same scene is also sent as a numpy array (packed float32 x, y, z). With
+--camera-id, the camera pose and units are stored as that named camera and the file is sent
+once more naming it instead.
 """
 
 import argparse
@@ -28,6 +31,7 @@ def main() -> None:
     ap.add_argument("--units", default="m")
     ap.add_argument("--camera-pose", type=float, nargs=16, help="camera -> robot base, row-major")
     ap.add_argument("--sort", default="")
+    ap.add_argument("--camera-id", help="store the camera pose and units as this named camera and use it")
     a = ap.parse_args()
 
     with Client(a.server, api_key=a.api_key) as client:
@@ -38,10 +42,15 @@ def main() -> None:
         scenes = [("file", {"file": a.scene})]
         if a.points:
             scenes.append(("numpy", {"points": np.fromfile(a.points, dtype="<f4").reshape(-1, 3)}))
-        for source, scene in scenes:
-            r = client.register(a.model_id, units=a.units, camera_pose=camera_pose, sort=a.sort, **scene)
+        calibration = [{"units": a.units, "camera_pose": camera_pose}] * len(scenes)
+        if a.camera_id:
+            client.put_camera(a.camera_id, pose=camera_pose, units=a.units)
+            scenes.append(("camera", {"file": a.scene}))
+            calibration.append({"camera": a.camera_id})
+        for (source, scene), frame in zip(scenes, calibration):
+            r = client.register(a.model_id, sort=a.sort, **frame, **scene)
             for inst in r.instances:
-                print(json.dumps({"source": source, "frame": r.frame, "units": r.units,
+                print(json.dumps({"source": source, "frame": r.frame, "units": r.units, "model_id": inst.model_id,
                                   "confidence": round(inst.confidence, 4), "pose": inst.pose.reshape(16).tolist(),
                                   "center": inst.center.tolist()}))
             print(json.dumps({"source": source, "instances": len(r.instances), "total_ms": r.timing_ms["total"],

@@ -206,6 +206,29 @@ class Client:
         """Version, loaded networks and what ``auto`` runs on this server."""
         return self._call(self._stub.GetInfo, pb.GetInfoRequest())
 
+    # -- named cameras -----------------------------------------------------------------------
+
+    def put_camera(self, camera_id: str, pose: Optional[np.ndarray] = None,
+                   intrinsics: Optional[Sequence[float]] = None, depth_scale: float = 0.0,
+                   roi: Optional[Sequence[float]] = None, units: str = "") -> pb.Camera:
+        """Stores (replacing) camera ``camera_id``: ``pose`` (4x4, camera -> robot base,
+        translation in ``units``), depth ``intrinsics`` (fx, fy, cx, cy) and ``depth_scale``
+        (metres per count), ``roi`` in the output frame. Needs an admin key."""
+        c = pb.Camera(id=camera_id, depth_scale=depth_scale, units=units)
+        if pose is not None:
+            c.pose.extend(np.asarray(pose, dtype=np.float64).reshape(16).tolist())
+        if intrinsics is not None:
+            c.intrinsics.extend([float(v) for v in intrinsics])
+        if roi is not None:
+            c.roi.extend([float(v) for v in roi])
+        return self._call(self._stub.PutCamera, c)
+
+    def get_camera(self, camera_id: str) -> pb.Camera:
+        return self._call(self._stub.GetCamera, pb.GetCameraRequest(id=camera_id))
+
+    def delete_camera(self, camera_id: str) -> bool:
+        return self._call(self._stub.DeleteCamera, pb.DeleteCameraRequest(id=camera_id)).deleted
+
     # -- registration ----------------------------------------------------------------------
 
     def register(self, model_id: Union[str, Sequence[str]], points: Optional[np.ndarray] = None, file: Optional[PathOrBytes] = None,
@@ -213,6 +236,7 @@ class Client:
                  intrinsics: Optional[Sequence[float]] = None, depth_scale: float = 0.0,
                  units: str = "m", camera_pose: Optional[np.ndarray] = None,
                  roi: Optional[Sequence[float]] = None, sort: str = "", max_instances: int = 0,
+                 camera: str = "",
                  min_confidence: Optional[float] = None, timeout: Optional[float] = None) -> Registration:
         """Registers one scene against ``model_id`` (or a list of ids: several parts in one
         scene, each instance naming its ``model_id``): exactly one of ``points`` (an (N, 3) array,
@@ -221,11 +245,12 @@ class Client:
         ``depth_scale`` is metres per count (0: millimetre counts). ``camera_pose`` (4x4,
         camera -> robot base) returns poses in the base frame; ``roi`` is
         ``[xmin, ymin, zmin, xmax, ymax, zmax]`` in the output frame; ``sort`` is
-        ``confidence`` or ``height``."""
+        ``confidence`` or ``height``. ``camera`` names a camera stored with :meth:`put_camera`:
+        its pose, ROI, intrinsics, depth scale and units apply where this call gives none."""
         given = [x is not None for x in (points, file, depth, depth_png)]
         if sum(given) != 1:
             raise ValueError("give exactly one of points, file, depth or depth_png")
-        options = pb.RegisterOptions(units=units, sort=sort, max_instances=max_instances)
+        options = pb.RegisterOptions(units=units, sort=sort, max_instances=max_instances, camera=camera)
         if min_confidence is not None:
             options.min_confidence = min_confidence
         if camera_pose is not None:

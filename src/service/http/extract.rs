@@ -63,6 +63,7 @@ impl FromRequest<HttpState> for Body {
         let kind = req.extensions().get::<BodyLimitOf>().map_or(BodyKind::Scene, |b| b.0);
         let (limit, what) = match kind {
             BodyKind::Upload => (state.limits.max_upload_bytes, "model upload"),
+            BodyKind::Record => (super::routes::MAX_RECORD_BYTES, "record"),
             BodyKind::Scene | BodyKind::None => (state.limits.max_request_bytes, "request body"),
         };
         let too_large = |size: u64| ServiceError::TooLarge { what: what.into(), size, limit: limit as u64 };

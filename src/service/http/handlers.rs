@@ -13,10 +13,11 @@ use super::HttpState;
 use super::extract::{ApiError, Body, Path, Query};
 use crate::cloud::NonFinite;
 use crate::pipeline::Method;
+use crate::service::cameras::{Camera, CameraList, CameraParts, CameraSpec};
 use crate::service::convert::{
-    CallOptions, Deleted, DepthParts, ErrorBody, ModelList, RegisterJson, format_by_name, frame_from_parts,
-    method_by_name, model_ids_by_name, non_finite_by_name, numbers_by_name, scene_by_encoding, sort_by_name,
-    timeout_header, units_by_name,
+    CallOptions, Deleted, DepthParts, ErrorBody, ModelList, RegisterJson, format_by_name, method_by_name,
+    model_ids_by_name, non_finite_by_name, numbers_by_name, scene_by_encoding, sort_by_name, timeout_header,
+    units_by_name,
 };
 use crate::service::dispatcher::{Health, RegisterCall};
 use crate::service::error::ServiceError;
@@ -77,6 +78,9 @@ pub struct RegisterQuery {
     /// `confidence` (the default) or `height`: highest first, along the base's +z with a
     /// `camera_pose`, toward the camera without one.
     pub sort: Option<String>,
+    /// A named camera (`PUT /v1/cameras/{id}`): its pose, ROI, intrinsics, depth scale and
+    /// units apply where this request gives none (with `camera_pose` as well: 400).
+    pub camera: Option<String>,
 }
 
 /// The decoded scene of a registration asked for with `include=scene`.
@@ -210,28 +214,30 @@ async fn register_models(
         }
     };
     let text = |v: &Option<String>| v.clone().unwrap_or_default();
+    let camera = CameraParts {
+        units: text(&q.units),
+        camera_pose: numbers_by_name("camera_pose", &text(&q.camera_pose))?,
+        roi: numbers_by_name("roi", &text(&q.roi))?,
+        depth: DepthParts {
+            intrinsics: numbers_by_name("intrinsics", &text(&q.intrinsics))?,
+            depth_scale_m: q.depth_scale.unwrap_or(0.0),
+            width: q.width.unwrap_or(0),
+            height: q.height.unwrap_or(0),
+        },
+    };
+    let camera = s.dispatcher.with_camera(&text(&q.camera), camera).await?;
     let options = CallOptions {
         max_instances: q.max_instances,
         min_confidence: q.min_confidence,
         method: q.method.as_deref().map(method_by_name).transpose()?.unwrap_or(Method::Auto),
         // Depth cameras and PCL mark missing pixels with NaN: dropping them is the default.
         non_finite: q.non_finite.as_deref().map(non_finite_by_name).transpose()?.unwrap_or(NonFinite::Drop),
-        frame: frame_from_parts(
-            &text(&q.units),
-            &numbers_by_name("camera_pose", &text(&q.camera_pose))?,
-            &numbers_by_name("roi", &text(&q.roi))?,
-        )?,
+        frame: camera.frame()?,
         sort: sort_by_name(&text(&q.sort))?,
-    };
-    let depth = DepthParts {
-        intrinsics: numbers_by_name("intrinsics", &text(&q.intrinsics))?,
-        depth_scale_m: q.depth_scale.unwrap_or(0.0),
-        width: q.width.unwrap_or(0),
-        height: q.height.unwrap_or(0),
     };
     let call = RegisterCall {
         model_ids,
-        scene: scene_by_encoding(q.encoding.as_deref(), bytes, &depth, options.frame.units)?,
+        scene: scene_by_encoding(q.encoding.as_deref(), bytes, &camera.depth, options.frame.units)?,
         options,
         include_scene,
         deadline: timeout_header(headers.get("x-request-timeout-ms").map(|v| v.as_bytes()))?,
@@ -242,6 +248,47 @@ async fn register_models(
         xyz_f32_base64: base64::engine::general_purpose::STANDARD.encode(pack_xyz_f32(&c.points)),
     });
     Ok(Json(RegisterAnswer { result: RegisterJson::from(&reply), scene }))
+}
+
+/// The named cameras.
+#[utoipa::path(get, path = "/v1/cameras", responses((status = 200, body = CameraList)))]
+pub async fn list_cameras(State(s): State<HttpState>) -> Result<Json<CameraList>, ApiError> {
+    Ok(Json(CameraList { cameras: s.dispatcher.list_cameras().await? }))
+}
+
+/// One named camera.
+#[utoipa::path(get, path = "/v1/cameras/{id}", params(("id" = String, Path)),
+    responses((status = 200, body = Camera), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn get_camera(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+) -> Result<Json<Camera>, ApiError> {
+    Ok(Json(s.dispatcher.get_camera(id).await?))
+}
+
+/// Store (or replace) a named camera: its calibration, which `camera=ID` on register applies.
+#[utoipa::path(put, path = "/v1/cameras/{id}", params(("id" = String, Path)),
+    request_body(content = CameraSpec, content_type = "application/json"),
+    responses((status = 200, body = Camera), (status = 400, body = ErrorBody), (status = 413, body = ErrorBody)))]
+pub async fn put_camera(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+    Body(bytes): Body,
+) -> Result<Json<Camera>, ApiError> {
+    let spec: CameraSpec = serde_json::from_slice(&bytes)
+        .map_err(|e| ServiceError::InvalidArgument(format!("camera: not a camera record ({e})")))?;
+    Ok(Json(s.dispatcher.put_camera(id, spec).await?))
+}
+
+/// Delete a named camera.
+#[utoipa::path(delete, path = "/v1/cameras/{id}", params(("id" = String, Path)),
+    responses((status = 200, body = Deleted), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn delete_camera(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+) -> Result<Json<Deleted>, ApiError> {
+    s.dispatcher.delete_camera(id).await?;
+    Ok(Json(Deleted { deleted: true }))
 }
 
 /// Liveness: the process answers.

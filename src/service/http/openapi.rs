@@ -13,6 +13,7 @@ use utoipa::{Modify, OpenApi};
 use super::handlers::{self, RegisterAnswer, SceneJson};
 use super::routes::{Access, BodyKind, ROUTES};
 use super::viewer;
+use crate::service::cameras::{Camera, CameraList, CameraSpec};
 use crate::service::convert::{Deleted, ErrorBody, InstanceJson, ModelList, RegisterJson, ServedJson};
 use crate::service::info::{NetworkInfo, ServerInfo};
 use crate::service::registry::{ModelStatus, ModelView};
@@ -33,7 +34,11 @@ use crate::service::registry::{ModelStatus, ModelView};
         handlers::metrics_text,
         document,
         viewer::model_points,
-        viewer::decode_scene
+        viewer::decode_scene,
+        handlers::list_cameras,
+        handlers::get_camera,
+        handlers::put_camera,
+        handlers::delete_camera
     ),
     components(schemas(
         ModelView,
@@ -47,7 +52,10 @@ use crate::service::registry::{ModelStatus, ModelView};
         ServedJson,
         ErrorBody,
         ServerInfo,
-        NetworkInfo
+        NetworkInfo,
+        Camera,
+        CameraSpec,
+        CameraList
     )),
     modifiers(&Completed)
 )]

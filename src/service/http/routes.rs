@@ -37,7 +37,12 @@ pub enum BodyKind {
     Scene,
     /// A model upload: `--max-upload-bytes`.
     Upload,
+    /// A small JSON record (a camera): [`MAX_RECORD_BYTES`].
+    Record,
 }
+
+/// Largest JSON record body (a camera is a few hundred bytes).
+pub const MAX_RECORD_BYTES: usize = 64 << 10;
 
 /// One route and its handler.
 #[derive(Clone, Copy)]
@@ -84,6 +89,10 @@ pub const ROUTES: &[Route] = &[
     r("POST", "/v1/register", Access::Client, BodyKind::Scene, || post(handlers::register_several)),
     r("GET", "/v1/models/{id}/points", Access::Client, BodyKind::None, || get(viewer::model_points)),
     r("POST", "/v1/scenes/decode", Access::Client, BodyKind::Scene, || post(viewer::decode_scene)),
+    r("GET", "/v1/cameras", Access::Client, BodyKind::None, || get(handlers::list_cameras)),
+    r("GET", "/v1/cameras/{id}", Access::Client, BodyKind::None, || get(handlers::get_camera)),
+    r("PUT", "/v1/cameras/{id}", Access::Admin, BodyKind::Record, || put(handlers::put_camera)),
+    r("DELETE", "/v1/cameras/{id}", Access::Admin, BodyKind::None, || delete(handlers::delete_camera)),
 ];
 
 /// The route of a request (its method and the router's matched path), if it is one.
