@@ -13,6 +13,7 @@ use focusreg::cloud::PointCloud;
 use focusreg::geometry::Pose;
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::{Pipeline, RegisterOptions};
+use focusreg::scene::Acquisition;
 use focusreg::service::proto;
 use focusreg::service::scene_input::pack_xyz_f32;
 use focusreg::synth::bin::{BinSpec, bin_for};
@@ -72,7 +73,7 @@ fn one_request_for_two_models_finds_both_parts_and_keeps_them_apart() {
     let on_prisms = nuts_alone.instances.iter().filter(|i| on(&i.center, &bin.others, 0)).count();
     assert!(on_prisms > 0, "the nut model alone no longer fires on prisms: the scene tests nothing");
 
-    let r = Pipeline::geometric().register_models(&bin.scan, &models, &opts).unwrap();
+    let r = Pipeline::geometric().register_models(&bin.scan, Acquisition::Unknown, &models, &opts).unwrap();
     // Every instance lies on a part of its own model: the prisms' surface went to the prisms.
     for i in &r.instances {
         let (own, other) = truth(i.model);

@@ -78,6 +78,10 @@ fn the_viewer_registers_a_scene_in_headless_chromium() {
         let v = http_request(server.http, "GET", "/v1/models/nut", &headers, b"").unwrap().json();
         (v["status"] == "ready").then_some(())
     });
+    // A named camera for the page's third registration: the identity pose, in metres.
+    let cam = r#"{"pose": [1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1], "units": "m"}"#;
+    let r = http_request(server.http, "PUT", "/v1/cameras/cell-ui", &headers, cam.as_bytes()).unwrap();
+    assert_eq!(r.status, 200, "{}", r.text());
     // What the API answers for the same scene (the pipeline is deterministic).
     let r = http_request(server.http, "POST", "/v1/models/nut/register", &headers, &set.scene_file(&scene))
         .unwrap();
@@ -125,6 +129,13 @@ fn the_viewer_registers_a_scene_in_headless_chromium() {
     // base frame, the same instances (the identity pose moves nothing).
     assert_eq!(page["frame"], "base", "{page}");
     assert_eq!(page["baseInstances"].as_u64(), Some(listed.len() as u64), "{page}");
+    // And with the named camera instead of the pose: the same, in the camera's units.
+    assert_eq!(
+        (page["cameraFrame"].as_str(), page["cameraUnits"].as_str()),
+        (Some("base"), Some("m")),
+        "{page}"
+    );
+    assert_eq!(page["cameraInstances"].as_u64(), Some(listed.len() as u64), "{page}");
     assert!(page["errors"].as_array().unwrap().is_empty(), "page errors: {}", page["errors"]);
     assert_eq!(
         (page["askedForKey"].as_bool(), page["keyInStorage"].as_bool()),

@@ -104,10 +104,15 @@ impl SceneArgs {
     }
 
     /// A depth image as points in `units` (files are read by path, format from the name).
-    pub fn read_depth(&self, path: &std::path::Path, units: Units) -> anyhow::Result<PointCloud> {
+    pub fn read_depth(
+        &self,
+        path: &std::path::Path,
+        units: Units,
+    ) -> anyhow::Result<(PointCloud, focusreg::scene::Acquisition)> {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         let input = scene_by_encoding(Some(&self.encoding), bytes.into(), &self.depth()?, units)?;
-        Ok(input.decode(usize::MAX, NonFinite::Drop)?.cloud)
+        let decoded = input.decode(usize::MAX, NonFinite::Drop)?;
+        Ok((decoded.cloud, decoded.acquisition))
     }
 }
 

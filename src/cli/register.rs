@@ -10,6 +10,7 @@ use focusreg::cloud::{PointCloud, ReadOptions, Shape, read_cloud, read_mesh};
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::Method;
 use focusreg::pipeline::overlay::write_overlay;
+use focusreg::scene::Acquisition;
 use focusreg::scene::frame::scale_warnings;
 use focusreg::service::convert::units_by_name;
 use focusreg::service::dispatcher::MAX_MODELS_PER_REQUEST;
@@ -65,8 +66,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .find_symmetries(&mesh);
         models.push(Arc::new(model));
     }
-    let sent = if args.encoding.is_file() {
-        read_cloud(&args.scene, &read).with_context(|| format!("reading scene {}", args.scene.display()))?
+    let (sent, acquisition) = if args.encoding.is_file() {
+        let cloud = read_cloud(&args.scene, &read)
+            .with_context(|| format!("reading scene {}", args.scene.display()))?;
+        (cloud, Acquisition::Unknown)
     } else {
         args.encoding.read_depth(&args.scene, frame.units)?
     };
@@ -87,7 +90,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         loaded.attach(model)?;
     }
     let options = loaded.options(&args.opts);
-    let mut result = loaded.pipeline.register_models(&scan, &models, &options)?;
+    let mut result = loaded.pipeline.register_models(&scan, acquisition, &models, &options)?;
     let symmetries: Vec<&[focusreg::geometry::Pose]> = models.iter().map(|m| &m.symmetries[..]).collect();
     result.place_in(&frame, order, &symmetries);
     if let Some(p) = &args.overlay {

@@ -33,7 +33,7 @@ use crate::pose::evidence::{Calibration, Evidence, ModelSurface, surface_evidenc
 use crate::pose::picking::{PosedSurface, mutual_occlusion, visibility};
 use crate::pose::refine::refine;
 use crate::pose::verify::{VerifyParams, verify};
-use crate::scene::{SceneData, prepare_scene, prepare_scenes};
+use crate::scene::{Acquisition, SceneData, prepare_scene, prepare_scenes};
 
 /// Request-level options.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -266,12 +266,13 @@ impl Pipeline {
     pub fn register_models(
         &self,
         scan: &PointCloud,
+        acquisition: Acquisition,
         models: &[Arc<PreparedModel>],
         opts: &RegisterOptions,
     ) -> Result<Registration, PipelineError> {
         let t0 = Instant::now();
         let prepared: Vec<&PreparedModel> = models.iter().map(|m| &**m).collect();
-        let scenes = prepare_scenes(scan, &prepared, opts.remove_planes, opts.deadline)?;
+        let scenes = prepare_scenes(scan, acquisition, &prepared, opts.remove_planes, opts.deadline)?;
         let preprocess = ms_since(t0);
         let jobs = scenes.into_iter().zip(models.iter().cloned()).collect();
         let mut r = futures::executor::block_on(register_models_staged(&LocalRunner(self), jobs, opts))?;

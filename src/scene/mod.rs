@@ -116,6 +116,30 @@ pub fn same_return_distance(voxel: f32) -> f32 {
     (0.25 * voxel).min(50e-6)
 }
 
+/// What is known of how a scan was taken.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Acquisition {
+    /// Points from anywhere (a file, an array, merged captures): the range image's pitch is
+    /// measured between distinct returns, and repeated returns are merged.
+    #[default]
+    Unknown,
+    /// The pixels of one depth image: one return a pixel, at this angular pitch (radians in
+    /// normalised image coordinates) on a grid starting at `origin` (cells), both known from
+    /// the intrinsics instead of measured: the range image's cells are the pixels.
+    DepthImage { pitch: f64, origin: (f64, f64) },
+}
+
+impl Acquisition {
+    /// A depth image through `k`: neighbouring pixels are 1/fx apart across and 1/fy down; the
+    /// finer of the two, as the measured pitch (the nearest neighbour's distance) would be,
+    /// with pixel centres in the middle of their cells.
+    pub fn of_camera(k: &crate::cloud::Intrinsics) -> Self {
+        let pitch = 1.0 / k.fx.max(k.fy);
+        let origin = (0.5 + k.cx / (k.fx * pitch), 0.5 + k.cy / (k.fy * pitch));
+        Acquisition::DepthImage { pitch, origin }
+    }
+}
+
 /// Prepares a scan (camera frame, camera at the origin looking along +z) for one model,
 /// giving up between its steps once `deadline` has passed.
 pub fn prepare_scene(
@@ -124,7 +148,7 @@ pub fn prepare_scene(
     remove_planes: bool,
     deadline: Deadline,
 ) -> Result<SceneData, SceneError> {
-    let returns = Returns::of(scan, model.diameter, model.voxel as f32)?;
+    let returns = Returns::of(scan, Acquisition::Unknown, model.diameter, model.voxel as f32)?;
     at_model_scale(scan.len(), &returns, model, remove_planes, deadline)
 }
 
@@ -135,13 +159,14 @@ pub fn prepare_scene(
 /// level is per model scale: models with the same voxel and diameter share one scene.
 pub fn prepare_scenes(
     scan: &PointCloud,
+    acquisition: Acquisition,
     models: &[&PreparedModel],
     remove_planes: bool,
     deadline: Deadline,
 ) -> Result<Vec<Arc<SceneData>>, SceneError> {
     let largest = models.iter().map(|m| m.diameter).fold(0.0, f64::max);
     let finest = models.iter().map(|m| m.voxel as f32).fold(f32::INFINITY, f32::min);
-    let returns = Returns::of(scan, largest, finest)?;
+    let returns = Returns::of(scan, acquisition, largest, finest)?;
     let mut done: Vec<(ScaleKey, Arc<SceneData>)> = Vec::new();
     let mut scenes = Vec::with_capacity(models.len());
     for model in models {
@@ -176,6 +201,8 @@ impl ScaleKey {
 /// The distinct returns of a checked scan and its pitch as an image.
 struct Returns<'a> {
     pitch: f64,
+    /// Where the range image's grid starts (cells).
+    origin: (f64, f64),
     /// The scan without repeated returns, when it had any.
     distinct: Option<Vec<Point3<f32>>>,
     scan: &'a [Point3<f32>],
@@ -183,8 +210,14 @@ struct Returns<'a> {
 
 impl<'a> Returns<'a> {
     /// Checks `scan` (for a model of `diameter`) and finds its repeated returns at a spacing
-    /// set by the finest `voxel` the scan is prepared at.
-    fn of(scan: &'a PointCloud, diameter: f64, voxel: f32) -> Result<Self, SceneError> {
+    /// set by the finest `voxel` the scan is prepared at; a depth image has none, and its
+    /// pitch is known.
+    fn of(
+        scan: &'a PointCloud,
+        acquisition: Acquisition,
+        diameter: f64,
+        voxel: f32,
+    ) -> Result<Self, SceneError> {
         if scan.is_empty() {
             return Err(SceneError::EmptyScene);
         }
@@ -197,6 +230,9 @@ impl<'a> Returns<'a> {
             return Err(SceneError::NothingInFront);
         }
         check_scale(scan, diameter)?;
+        if let Acquisition::DepthImage { pitch, origin } = acquisition {
+            return Ok(Self { pitch, origin, distinct: None, scan: &scan.points });
+        }
         // Returns this close to an earlier one are that return again (a client that repeats or
         // jitters points, or merges two captures): one point each, so that the answer does not
         // depend on how many times a point was sent. A real scan has none.
@@ -209,7 +245,7 @@ impl<'a> Returns<'a> {
         } else {
             None
         };
-        Ok(Self { pitch: pitch.pitch, distinct, scan: &scan.points })
+        Ok(Self { pitch: pitch.pitch, origin: (0.0, 0.0), distinct, scan: &scan.points })
     }
 
     fn points(&self) -> &[Point3<f32>] {
@@ -249,7 +285,8 @@ fn at_model_scale(
     };
     deadline.check()?;
     // A scan point is background exactly when its voxel was removed with a plane.
-    let range = RangeImage::with_pitch(points, returns.pitch, |i| !keep[grid.cell_of[i] as usize]);
+    let range =
+        RangeImage::on_grid(points, returns.pitch, returns.origin, |i| !keep[grid.cell_of[i] as usize]);
     let kept: Vec<usize> = (0..grid.points.len()).filter(|&i| keep[i]).collect();
     let fine_points: Vec<Point3<f32>> = kept.iter().map(|&i| grid.points[i]).collect();
     let fine_normals: Vec<Vector3<f32>> = kept.iter().map(|&i| normals[i]).collect();
@@ -263,4 +300,36 @@ fn at_model_scale(
         planes,
         range: Arc::new(range),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_depth_image_is_prepared_at_its_known_pitch_as_at_the_measured_one() {
+        let mesh = crate::synth::shapes::builtin("nut").unwrap();
+        let model = PreparedModel::prepare(&mesh, &crate::model::PrepareParams::default()).unwrap();
+        // quick_scene's camera: 640x480, 40 degrees vertical field of view.
+        let fx = crate::synth::bin::Intrinsics::from_fov(640, 480, 40.0).k()[0];
+        let scan = PointCloud::new(crate::synth::scene::quick_scene(&mesh, 4, 5).scan.points);
+        let measured = prepare_scene(&scan, &model, true, Deadline::NONE).unwrap();
+        let k = crate::cloud::Intrinsics { fx, fy: fx, cx: 320.0, cy: 240.0 };
+        let known =
+            prepare_scenes(&scan, Acquisition::of_camera(&k), &[&model], true, Deadline::NONE).unwrap();
+        let rel = (known[0].range.pitch - measured.range.pitch).abs() / measured.range.pitch;
+        assert!(rel < 0.01, "known pitch {} vs measured {}", known[0].range.pitch, measured.range.pitch);
+        assert_eq!(known[0].fine.len(), measured.fine.len());
+        // Every pixel a cell of its own.
+        assert_eq!(known[0].range.len(), scan.len());
+        assert!(
+            known[0].range.len().abs_diff(measured.range.len()) * 100 < measured.range.len(),
+            "{} cells vs {} of {} pts; pitch {} vs {}",
+            known[0].range.len(),
+            measured.range.len(),
+            scan.len(),
+            known[0].range.pitch,
+            measured.range.pitch
+        );
+    }
 }

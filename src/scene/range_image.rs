@@ -24,6 +24,10 @@ pub struct Return {
 pub struct RangeImage {
     /// Angular cell size (radians, in normalised image coordinates).
     pub pitch: f64,
+    /// Where the cell grid starts, in cells: a point at normalised coordinates (a, b) is in
+    /// cell (floor(a / pitch + origin.0), floor(b / pitch + origin.1)). Zero for a scan of
+    /// unknown origin; a depth image's pixels are centred in their cells (the cell is the pixel).
+    pub origin: (f64, f64),
     cells: FxHashMap<(i32, i32), Return>,
 }
 
@@ -37,10 +41,22 @@ impl RangeImage {
 
     /// [`Self::from_points`] at a pitch measured before (radians, normalised image coordinates).
     pub fn with_pitch(points: &[Point3<f32>], pitch: f64, background: impl Fn(usize) -> bool) -> Self {
+        Self::on_grid(points, pitch, (0.0, 0.0), background)
+    }
+
+    /// [`Self::with_pitch`] on a grid starting at `origin` (cells). A depth image's pixels lie
+    /// exactly on multiples of the pitch: on a grid without the half-cell offset every one of
+    /// them would sit on a cell boundary, split by rounding between two cells.
+    pub fn on_grid(
+        points: &[Point3<f32>],
+        pitch: f64,
+        origin: (f64, f64),
+        background: impl Fn(usize) -> bool,
+    ) -> Self {
         let mut cells: FxHashMap<(i32, i32), Return> = FxHashMap::default();
         cells.reserve(points.len());
         for (i, p) in points.iter().enumerate() {
-            if let Some(c) = cell_of(p, pitch) {
+            if let Some(c) = cell_of(p, pitch, origin) {
                 let r = Return { depth: p.z, background: background(i) };
                 cells
                     .entry(c)
@@ -52,12 +68,12 @@ impl RangeImage {
                     .or_insert(r);
             }
         }
-        Self { pitch, cells }
+        Self { pitch, origin, cells }
     }
 
     /// Cell of a point, `None` behind the camera.
     pub fn cell(&self, p: &Point3<f32>) -> Option<(i32, i32)> {
-        cell_of(p, self.pitch)
+        cell_of(p, self.pitch, self.origin)
     }
 
     /// The return in the cell of `p`, falling back to the nearest of its 4-neighbours (a scan's
@@ -87,11 +103,11 @@ impl RangeImage {
     }
 }
 
-fn cell_of(p: &Point3<f32>, pitch: f64) -> Option<(i32, i32)> {
+fn cell_of(p: &Point3<f32>, pitch: f64, origin: (f64, f64)) -> Option<(i32, i32)> {
     if p.z <= 0.0 {
         return None;
     }
-    let (u, v) = (p.x as f64 / p.z as f64 / pitch, p.y as f64 / p.z as f64 / pitch);
+    let (u, v) = (p.x as f64 / p.z as f64 / pitch + origin.0, p.y as f64 / p.z as f64 / pitch + origin.1);
     (u.abs() < 1e9 && v.abs() < 1e9).then(|| (u.floor() as i32, v.floor() as i32))
 }
 

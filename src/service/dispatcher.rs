@@ -263,15 +263,16 @@ impl Dispatcher {
                 let warnings = model_scale_warnings(&framed.cloud, &models, frame.units);
                 let prepared: Vec<&PreparedModel> = models.iter().map(|(_, m)| &**m).collect();
                 let scenes =
-                    prepare_scenes(&framed.cloud, &prepared, remove_planes, deadline).map_err(|e| {
-                        // A scene too small to prepare is most often one in other units: say so.
-                        match ServiceError::from(crate::pipeline::PipelineError::from(e)) {
-                            ServiceError::InvalidArgument(m) if !warnings.is_empty() => {
-                                ServiceError::InvalidArgument(format!("{m} ({})", warnings.join("; ")))
+                    prepare_scenes(&framed.cloud, decoded.acquisition, &prepared, remove_planes, deadline)
+                        .map_err(|e| {
+                            // A scene too small to prepare is most often one in other units: say so.
+                            match ServiceError::from(crate::pipeline::PipelineError::from(e)) {
+                                ServiceError::InvalidArgument(m) if !warnings.is_empty() => {
+                                    ServiceError::InvalidArgument(format!("{m} ({})", warnings.join("; ")))
+                                }
+                                other => other,
                             }
-                            other => other,
-                        }
-                    })?;
+                        })?;
                 let cloud = include_scene.then(|| Arc::new(frame.cloud_out(&framed.cloud)));
                 Ok((scenes, (decoded.dropped_points, framed.outside_roi, cloud), warnings))
             })

@@ -7,12 +7,15 @@ use super::error::ServiceError;
 use crate::cloud::{
     DepthCamera, DepthEncoding, NonFinite, PointCloud, ReadOptions, depth_to_points, read_bytes_counted,
 };
+use crate::scene::Acquisition;
 
 /// A decoded scene and how many of its points were dropped for a NaN / infinite coordinate.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DecodedScene {
     pub cloud: PointCloud,
     pub dropped_points: usize,
+    /// How the points were taken (a depth image: its pixel pitch, known exactly).
+    pub acquisition: Acquisition,
 }
 
 /// A scene as it arrives.
@@ -48,6 +51,10 @@ impl SceneInput {
     /// Decodes and validates: non-empty, at most `max_points`, and non-finite points dropped
     /// (counted) or refused by `non_finite`.
     pub fn decode(&self, max_points: usize, non_finite: NonFinite) -> Result<DecodedScene, ServiceError> {
+        let acquisition = match self {
+            SceneInput::Depth { camera, .. } => Acquisition::of_camera(&camera.intrinsics),
+            _ => Acquisition::Unknown,
+        };
         let (cloud, dropped_points) = match self {
             SceneInput::XyzF32(b) => {
                 if b.is_empty() {
@@ -98,7 +105,7 @@ impl SceneInput {
                 (d.cloud, 0)
             }
         };
-        Ok(DecodedScene { cloud, dropped_points })
+        Ok(DecodedScene { cloud, dropped_points, acquisition })
     }
 }
 

@@ -139,8 +139,22 @@ try {
   if (await page.$('#status.error')) fail(`the base-frame registration failed: ${await page.textContent('#status')}`);
   const frame = await page.evaluate(() => window.__viewer.frame);
   const baseInstances = await page.$$eval('#instances li', (lis) => lis.length);
+  // A named camera (stored by the test: the identity pose) instead of the pose, in its units.
+  await page.fill('#camera-pose', '');
+  await page.fill('#camera', 'cell-ui');
+  await page.selectOption('#scene-units', '');
+  await page.click('#register');
+  await page.waitForFunction(
+    () => window.__viewer.registrations >= 3 || document.getElementById('status').classList.contains('error'),
+    null,
+    { timeout },
+  );
+  if (await page.$('#status.error')) fail(`the named-camera registration failed: ${await page.textContent('#status')}`);
+  const cameraFrame = await page.evaluate(() => window.__viewer.frame);
+  const cameraUnits = await page.evaluate(() => window.__viewer.units);
+  const cameraInstances = await page.$$eval('#instances li', (lis) => lis.length);
   const keyInStorage = await page.evaluate(() => sessionStorage.getItem('focusreg-api-key') !== null);
-  console.log(JSON.stringify({ status, instances, timing, pick, pose, poseExtra, webgl, errors, askedForKey, keyInStorage, frame, baseInstances }));
+  console.log(JSON.stringify({ status, instances, timing, pick, pose, poseExtra, webgl, errors, askedForKey, keyInStorage, frame, baseInstances, cameraFrame, cameraUnits, cameraInstances }));
 } catch (e) {
   console.error(`viewer test failed: ${e.stack ?? e}${errors.length ? `\n${errors.join('\n')}` : ''}`);
   process.exitCode = 1;

@@ -295,9 +295,11 @@ async function register() {
     max_instances: $('max-instances').value,
     min_confidence: $('min-confidence').value,
     include: 'scene',
-    units: $('scene-units').value,
     sort: $('sort').value,
   });
+  // Empty: the named camera's units (metres without one).
+  if ($('scene-units').value) q.set('units', $('scene-units').value);
+  if ($('camera').value.trim()) q.set('camera', $('camera').value.trim());
   // Spaces or commas between the numbers; empty means none.
   for (const name of ['camera-pose', 'roi']) {
     const v = $(name).value.trim().split(/[\s,]+/).filter(Boolean).join(',');
