@@ -87,8 +87,11 @@ for name, b in by.items():
     mb, mn = stats["base"]["MF"], stats["new"]["MF"]
     lines.append(f"MF base {100 * mb:.2f}, new {100 * mn:.2f}" if mb is not None and mn is not None else "MF: no ground truth")
     base_preds, new_preds = b["base"][0][0], b["new"][0][0]
-    same = sum(1 for k, p in base_preds.items() if k in new_preds and p.get("instances") == new_preds[k].get("instances"))
-    lines.append(f"identical predictions: {same} of {len(base_preds)} scenes")
+    # Poses and confidences: fields one build adds and the other lacks do not count.
+    def answer(p):
+        return [(i.get("pose"), i.get("confidence")) for i in p.get("instances", [])]
+    same = sum(1 for k, p in base_preds.items() if k in new_preds and answer(p) == answer(new_preds[k]))
+    lines.append(f"identical poses and confidences: {same} of {len(base_preds)} scenes")
     lines.append("")
 text = "\n".join(lines)
 print(text)
