@@ -413,6 +413,10 @@ fn a_named_camera_stands_for_its_calibration() {
     ));
     assert!(sent.instances.len() >= 2, "{} instances", sent.instances.len());
     assert_eq!((named.frame.as_str(), named.units.as_str()), ("base", "mm"));
+    // The answer says which stored calibration it applied.
+    let applied = named.camera.as_ref().expect("the applied camera");
+    assert_eq!((applied.id.as_str(), applied.updated.as_str()), ("cell1", updated.as_str()));
+    assert!(sent.camera.is_none());
     assert_eq!(named.outside_roi_points, sent.outside_roi_points);
     assert!(named.outside_roi_points > 0, "the stored ROI drops nothing");
     assert_eq!(named.instances.len(), sent.instances.len());
@@ -434,6 +438,7 @@ fn a_named_camera_stands_for_its_calibration() {
     .unwrap();
     assert_eq!(r.status, 200, "{}", r.text());
     assert_eq!(r.json()["instances"].as_array().unwrap().len(), sent.instances.len());
+    assert_eq!(r.json()["camera"]["id"], "cell1");
     // A depth image from that camera needs no intrinsics of its own: the camera's apply.
     let counts = render_depth(&scan.points, k, block.width, block.height, 1e-4);
     let png = focusreg::cloud::encode_png16(block.width, block.height, &counts);

@@ -59,6 +59,10 @@ fn the_python_example_uploads_and_registers_against_a_real_server() {
     assert_eq!(file.len(), numpy.len(), "file and numpy array give different answers");
     assert_eq!(file.len(), camera.len(), "the named camera gives a different answer");
     assert!(file.iter().all(|l| l["model_id"] == "nut"), "instances name their model");
+    let summary =
+        |source: &str| lines.iter().find(|l| l["source"] == source && l.get("instances").is_some()).unwrap();
+    assert_eq!(summary("camera")["camera"][0], "cell1", "the applied camera reaches the client");
+    assert!(summary("file")["camera"].is_null());
     // The same scene each way: the same poses, highest first (camera frame: nearest first).
     for (a, b) in file.iter().zip(&numpy).chain(file.iter().zip(&camera)) {
         let (pa, pb) = (a["pose"].as_array().unwrap(), b["pose"].as_array().unwrap());

@@ -303,5 +303,6 @@ fn response_json(r: &proto::RegisterResponse) -> serde_json::Value {
         "model_id": r.model_id, "model_version": r.model_version, "frame": r.frame, "units": r.units,
         "dropped_points": r.dropped_points, "outside_roi_points": r.outside_roi_points, "warnings": r.warnings,
         "models": r.models.iter().map(|m| serde_json::json!({"id": m.id, "version": m.version})).collect::<Vec<_>>(),
+        "camera": r.camera.as_ref().map(|c| serde_json::json!({"id": c.id, "updated": c.updated})),
     })
 }

@@ -56,6 +56,15 @@ pub struct Camera {
     pub spec: CameraSpec,
 }
 
+/// Which stored camera a registration applied: its id and when it was stored, so that a
+/// controller can log which calibration every pose came from.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct AppliedCamera {
+    pub id: String,
+    /// The record's `updated` (RFC 3339 UTC).
+    pub updated: String,
+}
+
 /// The cameras of a store.
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct CameraList {

@@ -9,7 +9,7 @@ use bytes::Bytes;
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use super::cameras::{Camera, CameraParts, CameraSpec};
+use super::cameras::{AppliedCamera, Camera, CameraParts, CameraSpec};
 use super::dispatcher::{RegisterCall, RegisterReply};
 use super::error::ServiceError;
 use super::info::{NetworkInfo, ServerInfo};
@@ -36,9 +36,16 @@ pub struct CallOptions {
 }
 
 impl CallOptions {
-    /// The registration call of `scene` against `model_ids` with these options.
-    pub fn call(self, model_ids: Vec<String>, scene: SceneInput, deadline: Option<Instant>) -> RegisterCall {
-        RegisterCall { model_ids, scene, options: self, include_scene: false, deadline }
+    /// The registration call of `scene` against `model_ids` with these options (completed by
+    /// `camera`'s record, when one was named).
+    pub fn call(
+        self,
+        model_ids: Vec<String>,
+        scene: SceneInput,
+        deadline: Option<Instant>,
+        camera: Option<AppliedCamera>,
+    ) -> RegisterCall {
+        RegisterCall { model_ids, scene, options: self, include_scene: false, deadline, camera }
     }
 }
 
@@ -366,6 +373,10 @@ pub fn register_response(r: &RegisterReply) -> proto::RegisterResponse {
             .iter()
             .map(|(id, version)| proto::ServedModel { id: id.clone(), version: *version })
             .collect(),
+        camera: r
+            .camera
+            .as_ref()
+            .map(|c| proto::AppliedCamera { id: c.id.clone(), updated: c.updated.clone() }),
     }
 }
 
@@ -472,6 +483,9 @@ pub struct RegisterJson {
     pub model_version: u64,
     /// Every model of the request, in its order.
     pub models: Vec<ServedJson>,
+    /// The named camera applied (`camera=ID`): its id and when it was stored.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub camera: Option<AppliedCamera>,
     /// What ran (what `auto` resolved to).
     pub method: String,
     /// Scene points dropped for a NaN / infinite coordinate (`non_finite=drop`).
@@ -512,6 +526,7 @@ impl From<&RegisterReply> for RegisterJson {
                 .iter()
                 .map(|(id, version)| ServedJson { id: id.clone(), version: *version })
                 .collect(),
+            camera: r.camera.clone(),
             method: r.method.name().to_string(),
             dropped_points: r.dropped_points,
             outside_roi_points: r.outside_roi,

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, oneshot, watch};
 
-use super::cameras::{Camera, CameraParts, CameraSpec, Cameras};
+use super::cameras::{AppliedCamera, Camera, CameraParts, CameraSpec, Cameras};
 use super::convert::CallOptions;
 use super::error::ServiceError;
 use super::executor::{Done, Executor, Lane, Reply};
@@ -53,6 +53,8 @@ pub struct RegisterCall {
     pub include_scene: bool,
     /// Absolute deadline; `None` uses the configured default.
     pub deadline: Option<Instant>,
+    /// The named camera whose record completed the options, if any (echoed in the answer).
+    pub camera: Option<AppliedCamera>,
 }
 
 /// Its answer.
@@ -76,6 +78,8 @@ pub struct RegisterReply {
     pub warnings: Vec<String>,
     /// The scene as the poses see it (output frame, units, ROI applied), when asked for.
     pub scene: Option<Arc<PointCloud>>,
+    /// The named camera applied, if any.
+    pub camera: Option<AppliedCamera>,
 }
 
 impl RegisterReply {
@@ -303,6 +307,7 @@ impl Dispatcher {
             sort: asked.sort,
             warnings,
             scene: cloud,
+            camera: call.camera,
         })
     }
 
@@ -431,13 +436,19 @@ impl Dispatcher {
         self.on_cameras(move |c| c.delete(&id)).await
     }
 
-    /// A request's camera parts completed by the named camera `camera` (none: as they are).
-    pub async fn with_camera(&self, camera: &str, parts: CameraParts) -> Result<CameraParts, ServiceError> {
+    /// A request's camera parts completed by the named camera `camera` (none: as they are),
+    /// and which record was applied.
+    pub async fn with_camera(
+        &self,
+        camera: &str,
+        parts: CameraParts,
+    ) -> Result<(CameraParts, Option<AppliedCamera>), ServiceError> {
         if camera.is_empty() {
-            return Ok(parts);
+            return Ok((parts, None));
         }
         let stored = self.get_camera(camera.to_string()).await?;
-        parts.with_camera(camera, &stored.spec)
+        let parts = parts.with_camera(camera, &stored.spec)?;
+        Ok((parts, Some(AppliedCamera { id: stored.id, updated: stored.updated })))
     }
 
     /// Runs a camera store call on a blocking thread (files, the PostgreSQL client).

@@ -10,7 +10,7 @@ use tokio_stream::StreamExt;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::auth::{ApiKeys, Role};
-use super::cameras::CameraParts;
+use super::cameras::{AppliedCamera, CameraParts};
 use super::convert::{
     camera_from_proto, camera_parts_from_proto, camera_to_proto, format_by_name, model_ids, model_info,
     options_from_proto, register_response, scene_from_proto, server_info, streamed_scene, units_by_name,
@@ -271,10 +271,10 @@ impl RegistrationService for GrpcApi {
     ) -> Result<Response<proto::RegisterResponse>, Status> {
         let deadline = deadline_of(&req);
         let m = req.into_inner();
-        let parts = self.camera_parts(m.options.as_ref()).await?;
+        let (parts, camera) = self.camera_parts(m.options.as_ref()).await?;
         let options = options_from_proto(m.options.clone(), &parts)?;
         let scene = scene_from_proto(m.scene, &parts.depth, &options)?;
-        let call = options.call(model_ids(m.model_id, m.model_ids), scene, deadline);
+        let call = options.call(model_ids(m.model_id, m.model_ids), scene, deadline, camera);
         let reply = self.dispatcher.register(call).await?;
         Ok(Response::new(register_response(&reply)))
     }
@@ -297,10 +297,10 @@ impl RegistrationService for GrpcApi {
             },
         )
         .await?;
-        let parts = self.camera_parts(header.options.as_ref()).await?;
+        let (parts, camera) = self.camera_parts(header.options.as_ref()).await?;
         let options = options_from_proto(header.options.clone(), &parts)?;
         let scene = streamed_scene(header.encoding, data, &parts.depth, &options)?;
-        let call = options.call(model_ids(header.model_id, header.model_ids), scene, deadline);
+        let call = options.call(model_ids(header.model_id, header.model_ids), scene, deadline, camera);
         let reply = self.dispatcher.register(call).await?;
         Ok(Response::new(register_response(&reply)))
     }
@@ -393,7 +393,10 @@ impl RegistrationService for GrpcApi {
 
 impl GrpcApi {
     /// The camera parts of a request's options, completed by its named camera.
-    async fn camera_parts(&self, o: Option<&proto::RegisterOptions>) -> Result<CameraParts, ServiceError> {
+    async fn camera_parts(
+        &self,
+        o: Option<&proto::RegisterOptions>,
+    ) -> Result<(CameraParts, Option<AppliedCamera>), ServiceError> {
         let name = o.map(|o| o.camera.clone()).unwrap_or_default();
         self.dispatcher.with_camera(&name, camera_parts_from_proto(o)).await
     }

@@ -54,7 +54,7 @@ def main() -> None:
                                   "confidence": round(inst.confidence, 4), "pose": inst.pose.reshape(16).tolist(),
                                   "center": inst.center.tolist()}))
             print(json.dumps({"source": source, "instances": len(r.instances), "total_ms": r.timing_ms["total"],
-                              "warnings": r.warnings}))
+                              "warnings": r.warnings, "camera": r.camera}))
 
 
 if __name__ == "__main__":

@@ -79,6 +79,7 @@ class Registration:
     dropped_points: int
     outside_roi_points: int
     models: list  # (id, version) of every model of the request, in its order
+    camera: Optional[tuple]  # (id, updated) of the named camera applied, or None
 
 
 def _read(data: PathOrBytes) -> bytes:
@@ -125,6 +126,7 @@ def _registration(r: pb.RegisterResponse) -> Registration:
         dropped_points=r.dropped_points,
         outside_roi_points=r.outside_roi_points,
         models=[(m.id, m.version) for m in r.models],
+        camera=(r.camera.id, r.camera.updated) if r.HasField("camera") else None,
     )
 
 

@@ -225,7 +225,7 @@ async fn register_models(
             height: q.height.unwrap_or(0),
         },
     };
-    let camera = s.dispatcher.with_camera(&text(&q.camera), camera).await?;
+    let (camera, applied) = s.dispatcher.with_camera(&text(&q.camera), camera).await?;
     let options = CallOptions {
         max_instances: q.max_instances,
         min_confidence: q.min_confidence,
@@ -241,6 +241,7 @@ async fn register_models(
         options,
         include_scene,
         deadline: timeout_header(headers.get("x-request-timeout-ms").map(|v| v.as_bytes()))?,
+        camera: applied,
     };
     let reply = s.dispatcher.register(call).await?;
     let scene = reply.scene.as_ref().map(|c| SceneJson {

@@ -13,7 +13,7 @@ use utoipa::{Modify, OpenApi};
 use super::handlers::{self, RegisterAnswer, SceneJson};
 use super::routes::{Access, BodyKind, ROUTES};
 use super::viewer;
-use crate::service::cameras::{Camera, CameraList, CameraSpec};
+use crate::service::cameras::{AppliedCamera, Camera, CameraList, CameraSpec};
 use crate::service::convert::{Deleted, ErrorBody, InstanceJson, ModelList, RegisterJson, ServedJson};
 use crate::service::info::{NetworkInfo, ServerInfo};
 use crate::service::registry::{ModelStatus, ModelView};
@@ -55,7 +55,8 @@ use crate::service::registry::{ModelStatus, ModelView};
         NetworkInfo,
         Camera,
         CameraSpec,
-        CameraList
+        CameraList,
+        AppliedCamera
     )),
     modifiers(&Completed)
 )]
