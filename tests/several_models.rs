@@ -10,7 +10,6 @@ use std::sync::Arc;
 
 use common::*;
 use focusreg::cloud::PointCloud;
-use focusreg::geometry::Pose;
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::{Pipeline, RegisterOptions};
 use focusreg::scene::Acquisition;
@@ -38,17 +37,18 @@ fn mixed_bin(other: &str, n_nuts: usize, n_others: usize, seed: u64) -> MixedBin
     let setup = Setup::new(bin, (640, 480), 40.0, 0.64);
     let params = SceneParams { distractors: vec![other.clone(); n_others], ..SceneParams::default() };
     let sim = simulate(&nut, n_nuts, seed, &setup, &params);
-    let center_of = |mesh: &focusreg::cloud::Mesh, pose: &Pose| {
-        let m = PreparedModel::prepare(mesh, &PrepareParams::default()).unwrap();
-        pose * m.center
+    // Each part's center in its own frame, prepared once per mesh.
+    let center = |mesh: &focusreg::cloud::Mesh| {
+        PreparedModel::prepare(mesh, &PrepareParams::default()).unwrap().center
     };
-    let nuts = sim.instances.iter().map(|i| (center_of(&nut, &i.pose), i.visib_fract())).collect();
+    let (nut_center, other_center) = (center(&nut), center(&other));
+    let nuts = sim.instances.iter().map(|i| (i.pose * nut_center, i.visib_fract())).collect();
     let others = sim
         .pile
         .bodies
         .iter()
         .filter(|b| matches!(b.kind, BodyKind::Clutter(_)))
-        .map(|b| center_of(&other, &(setup.t_cam_world * b.pose)))
+        .map(|b| setup.t_cam_world * b.pose * other_center)
         .collect();
     MixedBin { scan: PointCloud::new(sim.scan.points), nuts, others }
 }

@@ -33,7 +33,7 @@ use crate::pose::evidence::{Calibration, Evidence, ModelSurface, surface_evidenc
 use crate::pose::picking::{PosedSurface, mutual_occlusion, visibility};
 use crate::pose::refine::refine;
 use crate::pose::verify::{VerifyParams, verify};
-use crate::scene::{Acquisition, SceneData, prepare_scene, prepare_scenes};
+use crate::scene::{Acquisition, SceneData, prepare_scenes};
 
 /// Request-level options.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -251,14 +251,7 @@ impl Pipeline {
         model: &Arc<PreparedModel>,
         opts: &RegisterOptions,
     ) -> Result<Registration, PipelineError> {
-        let t0 = Instant::now();
-        let scene = Arc::new(prepare_scene(scan, model, opts.remove_planes, opts.deadline)?);
-        let preprocess = ms_since(t0);
-        let mut r =
-            futures::executor::block_on(register_staged(&LocalRunner(self), scene, Arc::clone(model), opts))?;
-        r.timing.preprocess += preprocess;
-        r.timing.total += preprocess;
-        Ok(r)
+        self.register_models(scan, Acquisition::Unknown, std::slice::from_ref(model), opts)
     }
 
     /// Registers several models in one scan on this thread (see [`register_models_staged`]):

@@ -36,17 +36,13 @@ impl RangeImage {
     /// `background(i)` tells whether point `i` belongs to the background. Returns closer than
     /// `min_spacing` (metres) to each other are one sample: see [`estimate_pitch`].
     pub fn from_points(points: &[Point3<f32>], min_spacing: f32, background: impl Fn(usize) -> bool) -> Self {
-        Self::with_pitch(points, estimate_pitch(points, min_spacing).pitch, background)
+        Self::on_grid(points, estimate_pitch(points, min_spacing).pitch, (0.0, 0.0), background)
     }
 
-    /// [`Self::from_points`] at a pitch measured before (radians, normalised image coordinates).
-    pub fn with_pitch(points: &[Point3<f32>], pitch: f64, background: impl Fn(usize) -> bool) -> Self {
-        Self::on_grid(points, pitch, (0.0, 0.0), background)
-    }
-
-    /// [`Self::with_pitch`] on a grid starting at `origin` (cells). A depth image's pixels lie
-    /// exactly on multiples of the pitch: on a grid without the half-cell offset every one of
-    /// them would sit on a cell boundary, split by rounding between two cells.
+    /// The image at `pitch` (radians, normalised image coordinates) on a grid starting at
+    /// `origin` (cells). A depth image's pixels lie exactly on multiples of the pitch: on a
+    /// grid without the half-cell offset every one of them would sit on a cell boundary,
+    /// split by rounding between two cells.
     pub fn on_grid(
         points: &[Point3<f32>],
         pitch: f64,

@@ -39,6 +39,17 @@ const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'focusreg-chromium-'))
 const errors = [];
 let context;
 
+// Clicks Register once more and waits for the page's `n`-th registration (or its error).
+async function registerAgain(page, n, what) {
+  await page.click('#register');
+  await page.waitForFunction(
+    (k) => window.__viewer.registrations >= k || document.getElementById('status').classList.contains('error'),
+    n,
+    { timeout },
+  );
+  if (await page.$('#status.error')) fail(`${what} failed: ${await page.textContent('#status')}`);
+}
+
 function fail(msg) {
   throw new Error(`${msg}${errors.length ? `\npage errors:\n${errors.join('\n')}` : ''}`);
 }
@@ -130,26 +141,14 @@ try {
   const identity = '1 0 0 0  0 1 0 0  0 0 1 0  0 0 0 1';
   await page.fill('#camera-pose', identity);
   await page.selectOption('#sort', 'height');
-  await page.click('#register');
-  await page.waitForFunction(
-    () => window.__viewer.registrations >= 2 || document.getElementById('status').classList.contains('error'),
-    null,
-    { timeout },
-  );
-  if (await page.$('#status.error')) fail(`the base-frame registration failed: ${await page.textContent('#status')}`);
+  await registerAgain(page, 2, 'the base-frame registration');
   const frame = await page.evaluate(() => window.__viewer.frame);
   const baseInstances = await page.$$eval('#instances li', (lis) => lis.length);
   // A named camera (stored by the test: the identity pose) instead of the pose, in its units.
   await page.fill('#camera-pose', '');
   await page.fill('#camera', 'cell-ui');
   await page.selectOption('#scene-units', '');
-  await page.click('#register');
-  await page.waitForFunction(
-    () => window.__viewer.registrations >= 3 || document.getElementById('status').classList.contains('error'),
-    null,
-    { timeout },
-  );
-  if (await page.$('#status.error')) fail(`the named-camera registration failed: ${await page.textContent('#status')}`);
+  await registerAgain(page, 3, 'the named-camera registration');
   const cameraFrame = await page.evaluate(() => window.__viewer.frame);
   const cameraUnits = await page.evaluate(() => window.__viewer.units);
   const cameraInstances = await page.$$eval('#instances li', (lis) => lis.length);
