@@ -113,6 +113,7 @@ fn assert_same(what: &str, want: &[Instance], got: &[Instance], syms: &[Pose], v
         }
         matched += 1;
     }
+    eprintln!("{what}: {matched} of {} found again, off by more than 1 mm / 1 deg: {off:?}", want.len());
     assert!(matched + 1 >= want.len(), "{what}: {matched} of {} instances found again", want.len());
     assert!(
         off.len() <= outliers,
