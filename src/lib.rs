@@ -24,6 +24,7 @@ pub mod focus;
 pub mod geometry;
 pub mod learned;
 pub mod matching;
+pub mod memory;
 pub mod model;
 pub mod pipeline;
 pub mod pose;

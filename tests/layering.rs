@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 
 /// The layers, lowest first: what the data flow of a request goes through.
 const LAYERS: &[&str] = &[
-    "deadline", "stats", "cloud", "dataset", "geometry", "features", "model", "scene", "focus", "matching",
-    "pose", "learned", "pipeline", "eval", "synth", "service",
+    "deadline", "stats", "memory", "cloud", "dataset", "geometry", "features", "model", "scene", "focus",
+    "matching", "pose", "learned", "pipeline", "eval", "synth", "service",
 ];
 
 fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) {

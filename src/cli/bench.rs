@@ -74,7 +74,11 @@ struct SceneRun {
     points: usize,
     instances: usize,
     centers: Vec<(Point3<f64>, f64)>,
+    /// Peak heap bytes of the registration above what was held before it.
+    heap_bytes: Option<usize>,
 }
+
+const MIB: f64 = 1024.0 * 1024.0;
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let set = BenchSet::open(&args.set)?;
@@ -134,9 +138,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         let num_points = scan.len();
         let load_ms = t.elapsed().as_secs_f64() * 1e3;
+        let mark = focusreg::memory::mark();
         let result = pipeline
             .register(&scan, model, &options)
             .with_context(|| format!("registering {}", entry.name))?;
+        let heap_bytes = focusreg::memory::peak_since(mark);
         result.to_prediction_file().write(&PredictionFile::path_for(&args.pred_out, &entry.name))?;
         eprintln!(
             "{:28} {:>3} instances {:>8.0} ms (pre {:.0}, focus {:.0}, match {:.0}, refine {:.0})",
@@ -156,6 +162,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             points: num_points,
             instances: result.instances.len(),
             centers: result.centers.iter().map(|c| (c.position, c.score)).collect(),
+            heap_bytes,
         });
     }
     anyhow::ensure!(!runs.is_empty(), "no scene selected");
@@ -172,8 +179,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         q(1.0),
         load
     );
+    // The heap a registration takes on top of the scan and the prepared model (its peak).
+    let heap_mib: Vec<f64> = runs.iter().filter_map(|r| r.heap_bytes).map(|b| b as f64 / MIB).collect();
+    let heap = (!heap_mib.is_empty()).then(|| {
+        let mut sorted = heap_mib.clone();
+        sorted.sort_by(f64::total_cmp);
+        let at = |f: f64| sorted[((f * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1];
+        (at(0.5), at(0.9), at(1.0))
+    });
+    if let Some((median, p90, max)) = heap {
+        println!(
+            "heap per registration (peak above the loaded scan): median {median:.1} MiB, p90 {p90:.1} MiB, max {max:.1} MiB"
+        );
+    }
     let mut summary = serde_json::json!({
         "scenes": runs.len(),
+        "heap_mib": heap.map(|(median, p90, max)| serde_json::json!({"median": median, "p90": p90, "max": max})),
+        "per_scene_heap_mib": runs.iter().filter_map(|r| Some((r.name.clone(), r.heap_bytes? as f64 / MIB))).collect::<BTreeMap<_, _>>(),
         "time_ms": {"median": q(0.5), "p90": q(0.9), "max": q(1.0)},
         "mean_points": mean_points,
         "per_scene_ms": runs.iter().map(|r| (r.name.clone(), r.total_ms)).collect::<BTreeMap<_, _>>(),
