@@ -65,9 +65,35 @@ impl FromIterator<f64> for Timings {
     }
 }
 
+/// The same quantile for figures that are not durations (heap sizes): the smallest value with
+/// at least the share `q` of the values at or below it; NaN when empty.
+pub fn quantile(values: &[f64], q: f64) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    match sorted.len() {
+        0 => f64::NAN,
+        n => sorted[((q * n as f64).ceil() as usize).clamp(1, n) - 1],
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_plain_quantile_agrees_with_the_histogram() {
+        let v: Vec<f64> = (1..=100).rev().map(f64::from).collect();
+        let t: Timings = v.iter().copied().collect();
+        for q in [0.0, 0.1, 0.5, 0.9, 0.99, 1.0] {
+            assert!(
+                (quantile(&v, q) - t.quantile_ms(q)).abs() < 0.1,
+                "q {q}: {} vs {}",
+                quantile(&v, q),
+                t.quantile_ms(q)
+            );
+        }
+        assert!(quantile(&[], 0.5).is_nan());
+    }
 
     #[test]
     fn quantiles_of_known_samples() {

@@ -182,9 +182,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // The heap a registration takes on top of the scan and the prepared model (its peak).
     let heap_mib: Vec<f64> = runs.iter().filter_map(|r| r.heap_bytes).map(|b| b as f64 / MIB).collect();
     let heap = (!heap_mib.is_empty()).then(|| {
-        let mut sorted = heap_mib.clone();
-        sorted.sort_by(f64::total_cmp);
-        let at = |f: f64| sorted[((f * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1];
+        let at = |f: f64| focusreg::stats::quantile(&heap_mib, f);
         (at(0.5), at(0.9), at(1.0))
     });
     if let Some((median, p90, max)) = heap {
