@@ -17,3 +17,19 @@ upload_model() {
   curl -sf -X PUT --data-binary @"$1/models/$2.stl" "http://$http/v1/models/$2" >/dev/null
   for _ in $(seq 300); do curl -sf "http://$http/v1/models/$2" | grep -q '"status":"ready"' && break; sleep 0.2; done
 }
+
+# serve_model SET OBJECT: a fresh server (flags from $SERVE_ARGS) with SET's OBJECT uploaded,
+# stopped and its data dir removed when the script exits.
+serve_model() {
+  # shellcheck disable=SC2086 # $SERVE_ARGS is a list of flags
+  start_server ${SERVE_ARGS:-}
+  trap 'kill $pid 2>/dev/null || true; rm -rf "$data"' EXIT
+  upload_model "$1" "$2"
+}
+
+# load_scenes SET OBJECT [load flags...]: `focusreg load` against that server over SET's
+# scenes of OBJECT.
+load_scenes() {
+  local set=$1 obj=$2; shift 2
+  "$BIN" load --server "http://$grpc" --http "http://$http" --model "$obj" --set "$set" --object "$obj" "$@"
+}

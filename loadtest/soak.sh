@@ -18,12 +18,9 @@ EVERY_S=${EVERY_S:-10}
 BIN=${FOCUSREG_BIN:-target/release/focusreg}
 mkdir -p "$OUT"
 . "$(dirname "$0")/lib.sh"
-# shellcheck disable=SC2086 # $SERVE_ARGS is a list of flags
-start_server ${SERVE_ARGS:-}
-trap 'kill $pid 2>/dev/null || true; rm -rf "$data"' EXIT
-upload_model "$SET" "$OBJ"
+serve_model "$SET" "$OBJ"
 requests=$(python3 -c "import math; print(math.ceil($RATE * $DURATION_S))")
 echo "== soak: $RATE req/s for $DURATION_S s ($requests requests)"
-"$BIN" load --server "http://$grpc" --http "http://$http" --model "$OBJ" --set "$SET" --object "$OBJ" \
+load_scenes "$SET" "$OBJ" \
   --rate "$RATE" --requests "$requests" --duration-s "$DURATION_S" --csv "$OUT/soak.csv" \
   --rss-csv "$OUT/soak_rss.csv" --rss-every-s "$EVERY_S"

@@ -20,13 +20,8 @@ REQUESTS=${REQUESTS:-24}
 TIMEOUT_MS=${TIMEOUT_MS:-120000}
 BIN=${FOCUSREG_BIN:-target/release/focusreg}
 mkdir -p "$OUT"
-
 . "$(dirname "$0")/lib.sh"
-
-# shellcheck disable=SC2086 # $SERVE_ARGS is a list of flags
-start_server ${SERVE_ARGS:-}
-trap 'kill $pid 2>/dev/null || true; rm -rf "$data"' EXIT
-upload_model "$SET" "$OBJ"
-"$BIN" load --server "http://$grpc" --http "http://$http" --model "$OBJ" --set "$SET" --object "$OBJ" \
+serve_model "$SET" "$OBJ"
+load_scenes "$SET" "$OBJ" \
   --concurrency "$LEVELS" --requests "$REQUESTS" --duration-s 300 --timeout-ms "$TIMEOUT_MS" --csv "$OUT/sweep.csv"
 "$BIN" load-plot "$OUT/sweep.csv" --out "$OUT/sweep.png"

@@ -22,25 +22,18 @@ TIMEOUT_MS=${TIMEOUT_MS:-120000}
 BIN=${FOCUSREG_BIN:-target/release/focusreg}
 mkdir -p "$OUT"
 . "$(dirname "$0")/lib.sh"
-# shellcheck disable=SC2086 # $SERVE_ARGS is a list of flags
-start_server ${SERVE_ARGS:-}
-trap 'kill $pid 2>/dev/null || true; rm -rf "$data"' EXIT
-upload_model "$SET" "$OBJ"
-load() {
-  "$BIN" load --server "http://$grpc" --http "http://$http" --model "$OBJ" --set "$SET" --object "$OBJ" \
-    --timeout-ms "$TIMEOUT_MS" "$@"
-}
+serve_model "$SET" "$OBJ"
 # The value of column $2 in the first data row of csv $1.
 col() { python3 -c "import csv,sys; print(next(csv.DictReader(open(sys.argv[1])))[sys.argv[2]])" "$1" "$2"; }
 
 echo "== closed loop: $CLIENTS clients, $CLOSED_REQUESTS requests"
-load --concurrency "$CLIENTS" --requests "$CLOSED_REQUESTS" --duration-s 600 --csv "$OUT/closed.csv"
+load_scenes "$SET" "$OBJ" --timeout-ms "$TIMEOUT_MS" --concurrency "$CLIENTS" --requests "$CLOSED_REQUESTS" --duration-s 600 --csv "$OUT/closed.csv"
 ceiling=$(col "$OUT/closed.csv" cpu_ceiling_rps)
 share=$(col "$OUT/closed.csv" ceiling_share)
 rate=$(python3 -c "print(round($LOAD * $ceiling, 3))")
 
 echo "== open loop: $rate req/s ($LOAD x the ceiling $ceiling req/s), $OPEN_REQUESTS requests"
-load --rate "$rate" --requests "$OPEN_REQUESTS" --duration-s 1800 --csv "$OUT/open.csv"
+load_scenes "$SET" "$OBJ" --timeout-ms "$TIMEOUT_MS" --rate "$rate" --requests "$OPEN_REQUESTS" --duration-s 1800 --csv "$OUT/open.csv"
 
 python3 - "$OUT/open.csv" "$share" "$ceiling" "$rate" <<'EOF'
 import csv, sys
