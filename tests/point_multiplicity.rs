@@ -1,6 +1,6 @@
 //! The answer does not depend on how many times a point is sent: a scene with every point
-//! twice, with a jittered copy of every point (20 um), or densified (upsampled 2x2 on the
-//! surface) gives the same instances (plus or minus one) with poses within 1 mm and 1 degree
+//! twice, with a jittered copy of every point (20 um), tiled (every return four, a quarter
+//! pixel apart) or densified (upsampled 2x2 on the surface) gives the same instances (plus or minus one) with poses within 1 mm and 1 degree
 //! (up to the part's symmetries), on a simulated scene and, where the bench sets are present,
 //! on the dev nut scene the probe used.
 
@@ -22,8 +22,8 @@ fn register(scan: &PointCloud, model: &Arc<PreparedModel>) -> Vec<Instance> {
     Pipeline::geometric().register(scan, model, &RegisterOptions::default()).unwrap().instances
 }
 
-/// The copies of a scan: every point twice; every point and a copy 20 um off; and the scan
-/// densified 2x2 the way an upsampling driver does it, every pixel a tile of four points on the
+/// The copies of a scan: every point twice; every point and a copy 20 um off; every point a
+/// 2x2 tile; and the scan densified 2x2 the way an upsampling driver does it, every pixel a tile of four points on the
 /// surface (bilinear between the pixel and its right, lower and diagonal neighbours where they
 /// are on the same surface). `k` is the camera's row-major intrinsics.
 fn copies(scan: &PointCloud, k: &[f64; 9]) -> Vec<(&'static str, PointCloud)> {
@@ -40,8 +40,22 @@ fn copies(scan: &PointCloud, k: &[f64; 9]) -> Vec<(&'static str, PointCloud)> {
     vec![
         ("duplicated", PointCloud::new(twice)),
         ("jittered duplicates", PointCloud::new(jittered)),
+        ("tiled 2x2", PointCloud::new(tile_2x(p, k))),
         ("densified 2x2", PointCloud::new(upsample_2x(p, k))),
     ]
+}
+
+/// Every return a 2x2 tile of returns at its depth, a quarter pixel off its ray each way: a
+/// depth image upsampled by repeating each pixel, back-projected at twice the resolution.
+fn tile_2x(points: &[Point3<f32>], k: &[f64; 9]) -> Vec<Point3<f32>> {
+    let (fx, fy) = (k[0] as f32, k[4] as f32);
+    points
+        .iter()
+        .flat_map(|q| {
+            let (dx, dy) = (0.25 * q.z / fx, 0.25 * q.z / fy);
+            [(-dx, -dy), (dx, -dy), (-dx, dy), (dx, dy)].map(|(a, b)| Point3::new(q.x + a, q.y + b, q.z))
+        })
+        .collect()
 }
 
 /// Bilinear 2x upsampling of an organised scan (the pixel of each point from the intrinsics).
@@ -128,10 +142,11 @@ fn check_scene(name: &str, scan: &PointCloud, model: &Arc<PreparedModel>, syms: 
     for (what, copy) in copies(scan, k) {
         let got = register(&copy, model);
         eprintln!("{name} {what}: {} instances", got.len());
-        if what == "densified 2x2" {
+        if what == "tiled 2x2" || what == "densified 2x2" {
             // A new scan with four times the points: the same parts; a few half-hidden ones,
             // whose plain poses are themselves degrees off the truth, registered differently
-            // (RELIABILITY.md, open findings).
+            // (RELIABILITY.md, open findings). Tiled, the voxel centroids are nearly the plain
+            // ones: what moves those nuts is where ICP starts on a barely constrained rotation.
             assert_same(&format!("{name} {what}"), &plain, &got, syms, model.voxel, plain.len() / 7);
         } else {
             // Copies of returns are one return: the same scan, the same answer exactly.
