@@ -148,7 +148,7 @@ class Encoder(nn.Module):
 
 def sinusoid(x, d):
     """Interleaved sin/cos embedding of a scalar index (GeoTransformer's, base 10000)."""
-    div = torch.exp(torch.arange(0, d, 2, dtype=torch.float32) * (-math.log(10000.0) / d))
+    div = torch.exp(torch.arange(0, d, 2, dtype=torch.float32, device=x.device) * (-math.log(10000.0) / d))
     o = x.unsqueeze(-1) * div
     return torch.stack([torch.sin(o), torch.cos(o)], -1).flatten(-2)
 
@@ -218,7 +218,7 @@ def key_mask(knn, dist, n):
     """Padding and neighbours farther than half a diameter (the reference's mask) are not keys;
     self is always a key."""
     m = (knn >= n) | (dist > 0.5)
-    return m & (torch.arange(knn.shape[1]) > 0).unsqueeze(0)
+    return m & (torch.arange(knn.shape[1], device=knn.device) > 0).unsqueeze(0)
 
 
 class FocusNet(nn.Module):

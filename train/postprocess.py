@@ -70,9 +70,9 @@ def center_scores(pred, scores, gt, radius):
 def visible_centers(sample):
     """GT centers of the instances that own at least 3 superpoints (visible enough to be found):
     the targets of every validation figure."""
-    inst = sample["node_instance"].numpy()
+    inst = sample["node_instance"].cpu().numpy()
     counts = np.bincount(inst[inst >= 0], minlength=len(sample["centers"]))
-    return sample["centers"].numpy()[counts >= 3]
+    return sample["centers"].cpu().numpy()[counts >= 3]
 
 
 def recall_precision(cases, radius):

@@ -169,7 +169,7 @@ def run(out, sample, alpha, p):
     """The whole post-processing from network outputs (numpy arrays by OUTPUTS name) and a sample's
     inputs (numpy or torch): crop_points_1, model_points_1, crop_up_1, model_up_1."""
     def arr(x):
-        return x.numpy() if hasattr(x, "numpy") else np.asarray(x)
+        return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
 
     return postprocess({k: arr(v) for k, v in out.items()}, arr(sample["crop"]["points_1"]),
                        arr(sample["model"]["points_1"]), arr(sample["crop_up_1"]), arr(sample["model_up_1"]),

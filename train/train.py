@@ -1,7 +1,7 @@
 """Trains the focusing network on samples from `focusreg train-data`; resumes from its last
 checkpoint, logs a training curve (CSV) and validation center recall / precision.
 
-    python train/train.py --data DATA/samples --work DATA/run [--steps N]
+    python train/train.py --data DATA/samples --work DATA/run [--steps N] [--device auto] [--minutes M]
 """
 import argparse
 import csv
@@ -53,6 +53,26 @@ def losses(net, s, tcfg):
     return total, {"circle": circ.item(), "offset_l1": l1.item(), "offset_dir": direction.item(), "objectness": bce.item()}
 
 
+def pick_device(name):
+    """`auto` is the GPU where torch sees one (an accelerator machine), else the CPU."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    return torch.device(name)
+
+
+def to_device(s, device):
+    """A sample (nested dicts of tensors) with every tensor on `device`, the rest as it is."""
+    if isinstance(s, dict):
+        return {k: to_device(v, device) for k, v in s.items()}
+    return s.to(device) if torch.is_tensor(s) else s
+
+
+def out_of_time(t0, minutes):
+    """Whether a run given `minutes` (None: no limit) that began at t0 should stop: a device
+    call has a hard wall-clock limit, and a run stopped between steps keeps its checkpoint."""
+    return minutes is not None and time.time() - t0 > 60.0 * minutes
+
+
 def resume(path, net, opt):
     """Loads the checkpoint at `path` into `net` and `opt` (weights, optimiser, both RNGs) and
     returns its step and the rest of the epoch's sample order; (0, []) when there is none.
@@ -60,7 +80,9 @@ def resume(path, net, opt):
     done at once (checkpoints from before the order was saved start a fresh epoch)."""
     if not os.path.exists(path):
         return 0, []
-    ck = torch.load(path, weights_only=False)
+    # On the CPU: the RNG state must stay there; the weights and Adam's moments are copied onto
+    # the parameters' device by the two load_state_dict calls.
+    ck = torch.load(path, weights_only=False, map_location="cpu")
     net.load_state_dict(ck["net"])
     opt.load_state_dict(ck["opt"])
     random.setstate(ck["py_rng"])
@@ -99,7 +121,7 @@ def validate(net, samples, cfg):
     for s in samples:
         layers, _ = net.model_branch(s["model"])
         obj, off, _ = net.scene_branch(s["scene"], layers)
-        pred, scores = centers_from(s["scene"]["points_2"].numpy(), obj.numpy(), off.numpy(), cfg)
+        pred, scores = centers_from(s["scene"]["points_2"].cpu().numpy(), obj.cpu().numpy(), off.cpu().numpy(), cfg)
         cases.append((pred, scores, visible_centers(s)))
     net.train()
     return recall_precision(cases, 0.05)
@@ -112,17 +134,20 @@ def main():
     ap.add_argument("--steps", type=int, default=config.TRAIN["steps"])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--limit", type=int, default=None)
+    ap.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda where available)")
+    ap.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
     a = ap.parse_args()
+    device = pick_device(a.device)
     torch.set_num_threads(a.threads)
     tcfg = config.TRAIN
     cfg = config.net_config()
     os.makedirs(a.work, exist_ok=True)
     random.seed(tcfg["seed"])
     torch.manual_seed(tcfg["seed"])
-    train = load_all(os.path.join(a.data, "train"), a.limit)
-    val = load_all(os.path.join(a.data, "val"))
-    print(f"{len(train)} training samples, {len(val)} validation samples")
-    net = FocusNet(cfg)
+    train = [to_device(s, device) for s in load_all(os.path.join(a.data, "train"), a.limit)]
+    val = [to_device(s, device) for s in load_all(os.path.join(a.data, "val"))]
+    print(f"{len(train)} training samples, {len(val)} validation samples on {device}")
+    net = FocusNet(cfg).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     ckpt_path = os.path.join(a.work, "last.pt")
     step, order = resume(ckpt_path, net, opt)
@@ -135,13 +160,13 @@ def main():
     acc = {}
     t0 = time.time()
     net.train()
-    while step < a.steps:
+    while step < a.steps and not out_of_time(t0, a.minutes):
         if not order:
             # Data may still be being built: pick up samples written since the last epoch.
             have = {x["dir"] for x in train}
             fresh = [d for d in sample_dirs(os.path.join(a.data, "train")) if d not in have]
             if fresh and not a.limit:
-                train.extend(load_sample(d) for d in fresh)
+                train.extend(to_device(load_sample(d), device) for d in fresh)
                 print(f"{len(train)} training samples", flush=True)
             order = list(range(len(train)))
             random.shuffle(order)
@@ -163,6 +188,9 @@ def main():
             acc = {}
         if step % tcfg["ckpt_every"] == 0 or step == a.steps:
             save_checkpoint(ckpt_path, net, opt, step, cfg, order)
+    if step < a.steps:
+        print(f"stopped at step {step} after {a.minutes} minutes; re-run to continue", flush=True)
+        save_checkpoint(ckpt_path, net, opt, step, cfg, order)
 
 
 if __name__ == "__main__":

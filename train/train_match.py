@@ -4,6 +4,7 @@ loss parts and, every val_every steps, the validation registration errors of the
 post-processing (postprocess_match.py).
 
     python train/train_match.py --data DATA/match --work DATA/match-run [--steps N] [--threads 1]
+        [--device auto] [--minutes M]
 
 Losses (weights in config.MATCH["train"]["loss_weights"]):
 - circle loss on the node features: positives = (crop instance node i, model node j) with
@@ -30,7 +31,7 @@ import config
 from data import load_branch, load_optional, sample_dirs
 from matchnet import OUTPUTS, MatchNet, net_config
 from postprocess_match import pose_errors, run as postprocess_run
-from train import circle_loss, resume, save_checkpoint, train_step
+from train import circle_loss, out_of_time, pick_device, resume, save_checkpoint, to_device, train_step
 
 
 def pairwise(a, b):
@@ -99,9 +100,9 @@ def log_optimal_transport(scores, row_masks, col_masks, alpha, iters):
     """GeoTransformer's LearnableLogOptimalTransport: scores [B, M, N], masks [B, M] / [B, N]
     (True = valid) -> log assignment [B, M + 1, N + 1] with the dustbins last."""
     b, m, n = scores.shape
-    pad_r = torch.zeros(b, m + 1, dtype=torch.bool)
+    pad_r = torch.zeros(b, m + 1, dtype=torch.bool, device=scores.device)
     pad_r[:, :m] = ~row_masks
-    pad_c = torch.zeros(b, n + 1, dtype=torch.bool)
+    pad_c = torch.zeros(b, n + 1, dtype=torch.bool, device=scores.device)
     pad_c[:, :n] = ~col_masks
     z = torch.cat([torch.cat([scores, alpha.expand(b, m, 1)], -1), alpha.expand(b, 1, n + 1)], 1)
     z = z.masked_fill(pad_r.unsqueeze(2) | pad_c.unsqueeze(1), -1e12)
@@ -131,7 +132,7 @@ def losses(net, s, tr):
     circ = circle_loss(s["pos"], s["neg"], dist, tr["circle"])
     n_pairs = s["ot_rows"].shape[0]
     if n_pairs > 0:
-        sel = torch.randperm(n_pairs)[:config.MATCH["targets"]["ot_num_pairs"]]
+        sel = torch.randperm(n_pairs, device=s["ot_rows"].device)[:config.MATCH["targets"]["ot_num_pairs"]]
         rows, cols, gt = s["ot_rows"][sel], s["ot_cols"][sel], s["ot_gt"][sel]
         a = torch.cat([cf, torch.zeros_like(cf[:1])], 0)[rows]  # [B, K, c]
         b = torch.cat([mf, torch.zeros_like(mf[:1])], 0)[cols]
@@ -164,7 +165,7 @@ def validate(net, samples):
     for s in samples:
         out = dict(zip(OUTPUTS, net.forward_sample(s)))
         r = postprocess_run(out, s, net.alpha.item(), p)
-        a, b = pose_errors(r["pose"], s["gt_pose"].numpy().astype(np.float64))
+        a, b = pose_errors(r["pose"], s["gt_pose"].cpu().numpy().astype(np.float64))
         re.append(a)
         te.append(b)
         ok.append(a < tr["val_rre_deg"] and b < tr["val_rte"])
@@ -188,7 +189,10 @@ def main():
     ap.add_argument("--steps", type=int, default=config.MATCH["train"]["steps"])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--limit", type=int, default=None, help="use only the first N training samples")
+    ap.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda where available)")
+    ap.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
     a = ap.parse_args()
+    device = pick_device(a.device)
     torch.set_num_threads(a.threads)
     tr = config.MATCH["train"]
     cfg = net_config()
@@ -197,7 +201,7 @@ def main():
     torch.manual_seed(tr["seed"])
     train_root, val_root = os.path.join(a.data, "train"), os.path.join(a.data, "val")
     train, val = [], []
-    net = MatchNet(cfg)
+    net = MatchNet(cfg).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=tr["lr"], weight_decay=tr["weight_decay"])
     ckpt_path = os.path.join(a.work, "last.pt")
     step, order = resume(ckpt_path, net, opt)
@@ -208,22 +212,25 @@ def main():
     acc = {}
     t0 = time.time()
     net.train()
-    while step < a.steps:
-        if not order:
-            # Data may still be being built: pick up samples written since the last epoch.
+    while step < a.steps and not out_of_time(t0, a.minutes):
+        if not order or not train:
+            # Data may still be being built: pick up samples written since the last epoch (and
+            # after a resume, whose restored order indexes samples not loaded yet).
             while True:
                 have = {x["dir"] for x in train}
                 dirs = sample_dirs(train_root) if os.path.isdir(train_root) else []
                 fresh = [d for d in dirs[:a.limit] if d not in have]
-                train.extend(load_match_sample(d) for d in fresh)
+                train.extend(to_device(load_match_sample(d), device) for d in fresh)
                 if fresh:
                     print(f"{len(train)} training samples", flush=True)
                 if train:
                     break
                 print("no training samples yet; waiting", flush=True)
                 time.sleep(30)
-            order = list(range(len(train)))
-            random.shuffle(order)
+            order = [i for i in order if i < len(train)]
+            if not order:
+                order = list(range(len(train)))
+                random.shuffle(order)
         s = train[order.pop()]
         lr = train_step(net, opt, losses, s, tr, step, acc)
         step += 1
@@ -231,7 +238,8 @@ def main():
         if step % tr["val_every"] == 0 or step == a.steps:
             if len(val) < tr["val_max"] and os.path.isdir(val_root):
                 have = {x["dir"] for x in val}
-                val.extend(load_match_sample(d) for d in sample_dirs(val_root)[:tr["val_max"]] if d not in have)
+                val.extend(to_device(load_match_sample(d), device)
+                           for d in sample_dirs(val_root)[:tr["val_max"]] if d not in have)
             if val:
                 vals = validate(net, val)
                 print(f"step {step}: val ({vals['val_n']}) RE mean {vals['val_re']:.1f} median "
@@ -249,6 +257,9 @@ def main():
             acc = {}
         if step % tr["ckpt_every"] == 0 or step == a.steps:
             save_checkpoint(ckpt_path, net, opt, step, cfg, order)
+    if step < a.steps:
+        print(f"stopped at step {step} after {a.minutes} minutes; re-run to continue", flush=True)
+        save_checkpoint(ckpt_path, net, opt, step, cfg, order)
 
 
 if __name__ == "__main__":
