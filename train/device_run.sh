@@ -7,21 +7,24 @@
 #
 # `pack` (on the development machine) writes the git-ignored .device/: a stripped release
 # build of focusreg, the training objects (train/objects.py: the pybullet wheel's meshes), and
-# the last checkpoint DATA/match-run/last.pt and its curve when there are, so a run continues
-# the last.
-# Name `.device` in the device tool's `carry`.
+# the last checkpoint with its curve (DATA/match-run/, else the shipped one in models/match/),
+# so that a run continues the last. Name `.device` in the device tool's `carry`.
 #
 # `run` builds the crops on every core (one `focusreg synth` + `train-match-data` per object, in
 # parallel), trains with `--device auto` (the GPU where torch sees one) for MINUTES (default 6),
 # exports to OUT/match (the ONNX graphs, config.json and the curve of models/match/) and copies
-# the checkpoint to OUT: seven files, within what the device tool brings back. `adopt` makes
-# that checkpoint DATA/match-run/last.pt (the next `pack` carries it on) and exports it here to
-# models/match/ with fresh golden parity data in tests/data/match_golden/ (a validation object's
-# crop made here, as train/run_match.sh does); then `cargo test --release --test learned_match`. It uses the machine's own python3 with torch and
-# onnx (the accelerator image has both); no downloads. Sizes come from the environment:
-# TRAIN_OBJECTS (default 400) and VAL_OBJECTS (30) objects, SCENES per object (2), STEPS (the
-# schedule's total; a run stops at MINUTES and the next continues). TINY=1 is the check on a
-# 2-core CPU: 2 + 1 objects, 1 scene each, 3 steps, 120x90 images.
+# the checkpoint to OUT: seven files, within what the device tool brings back. It uses the
+# machine's own python3 with torch, onnx and onnxruntime (the accelerator image has them); no
+# downloads. Sizes come from the environment: TRAIN_OBJECTS (default 400) and VAL_OBJECTS (30)
+# objects, SCENES per object (2), STEPS (the schedule's total; a run stops at MINUTES and the
+# next continues). TINY=1 is the check on a 2-core CPU: 2 + 1 objects, 1 scene each, 3 steps,
+# 120x90 images.
+#
+# `adopt` makes that checkpoint DATA/match-run/last.pt and models/match/last.pt (committed with
+# the graphs, so the next `pack` on any checkout carries it on) and exports it here to
+# models/match/ with fresh golden parity data in tests/data/match_golden/ (a validation
+# object's crop made here, as train/run_match.sh does); then `cargo test --release --test
+# learned_match`, and ship it only where the bench measures it better.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 PACK="$ROOT/.device"
@@ -35,8 +38,11 @@ if [ "$cmd" = pack ]; then
   [ -d "$DATA/objects" ] || python3 "$ROOT/train/objects.py" --out "$DATA/objects" --first 0 --count 1000
   rm -rf "$PACK/objects" && cp -r "$DATA/objects" "$PACK/objects"
   rm -f "$PACK/last.pt" "$PACK/training_curve.csv"
+  # The local run's checkpoint, else the shipped network's (committed by `adopt`).
+  from="$DATA/match-run"
+  [ -f "$from/last.pt" ] || from="$ROOT/models/match"
   for f in last.pt training_curve.csv; do
-    [ -f "$DATA/match-run/$f" ] && cp "$DATA/match-run/$f" "$PACK/$f"
+    if [ -f "$from/$f" ]; then cp "$from/$f" "$PACK/$f"; fi
   done
   du -sh "$PACK"
   exit 0
@@ -59,6 +65,8 @@ if [ "$cmd" = adopt ]; then
   rm -rf "$GOLDEN_OUT"
   (cd "$ROOT/train" && "$PY" export_match.py --work "$DATA/match-run" --out "$MODELS_OUT" --golden "$GOLDEN_OUT" \
     --sample "${sample%/}" --mesh "$set/models/urdf955.stl")
+  # Committed beside the graphs, so that the next run continues this one on any checkout.
+  cp "$DIR/last.pt" "$MODELS_OUT/last.pt"
   echo "adopted $DIR/last.pt into $MODELS_OUT; run: cargo test --release --test learned_match"
   exit 0
 fi
@@ -68,6 +76,7 @@ OUT=$(realpath -m "${2:?usage: device_run.sh run OUT [MINUTES]}")
 MINUTES=${3:-6}
 PY=${PYTHON:-python3}
 BIN="$PACK/focusreg"
+[ -x "$BIN" ] || { echo "no $BIN: run 'train/device_run.sh pack' first (and carry .device)" >&2; exit 2; }
 WORK=${WORK:-/tmp/focusreg-device}
 if [ "${TINY:-0}" = 1 ]; then
   NT=2; NV=1; SCENES=1; STEPS=${STEPS:-3}; RES="120 90"
@@ -97,7 +106,10 @@ export BIN PACK WORK SCENES RES
 mkdir -p "$WORK/match/train" "$WORK/match/val"
 seq -f '%03g' 950 $((950 + NV - 1)) | xargs -P "$JOBS" -I{} bash -c 'crops val {} 4'
 seq -f '%03g' 0 $((NT - 1)) | xargs -P "$JOBS" -I{} bash -c 'crops train {} 3'
-echo "crops: $(ls "$WORK/match/train" | grep -vc '^\.') train, $(ls "$WORK/match/val" | grep -vc '^\.') val in $(( $(date +%s) - t0 )) s"
+ntrain=$(find "$WORK/match/train" -mindepth 1 -maxdepth 1 -type d | wc -l)
+nval=$(find "$WORK/match/val" -mindepth 1 -maxdepth 1 -type d | wc -l)
+echo "crops: $ntrain train, $nval val in $(( $(date +%s) - t0 )) s"
+[ "$ntrain" -gt 0 ] && [ "$nval" -gt 0 ] || { echo "no crops were made" >&2; exit 1; }
 
 left=$(python3 -c "print(max(0.5, $MINUTES - ($(date +%s) - $t0) / 60 - 1.0))")
 (cd "$ROOT/train" && "$PY" train_match.py --data "$WORK/match" --work "$WORK/match-run" --steps "$STEPS" \

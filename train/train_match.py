@@ -225,6 +225,8 @@ def main():
                     print(f"{len(train)} training samples", flush=True)
                 if train:
                     break
+                if out_of_time(t0, a.minutes):
+                    raise SystemExit("no training samples appeared before the time was up")
                 print("no training samples yet; waiting", flush=True)
                 time.sleep(30)
             order = [i for i in order if i < len(train)]
