@@ -34,14 +34,82 @@ impl PpfQuantisation {
     /// Table key of a feature, or `None` when the pair is longer than the model.
     #[inline]
     pub fn key(&self, f: &[f32; 4]) -> Option<u32> {
-        let d = (f[0] / self.distance_step) as u32;
-        if d >= self.distance_bins {
-            return None;
-        }
+        let d = self.distance_bin(f[0])?;
         let na = self.angle_bins;
-        let scale = na as f32 / std::f32::consts::PI;
-        let q = |a: f32| ((a * scale) as u32).min(na - 1);
-        Some(((d * na + q(f[1])) * na + q(f[2])) * na + q(f[3]))
+        Some(((d * na + self.angle_bin(f[1])) * na + self.angle_bin(f[2])) * na + self.angle_bin(f[3]))
+    }
+
+    #[inline]
+    fn distance_bin(&self, distance: f32) -> Option<u32> {
+        let d = (distance / self.distance_step) as u32;
+        (d < self.distance_bins).then_some(d)
+    }
+
+    /// The bin of an angle in [0, pi].
+    #[inline]
+    fn angle_bin(&self, angle: f32) -> u32 {
+        let na = self.angle_bins;
+        ((angle * (na as f32 / std::f32::consts::PI)) as u32).min(na - 1)
+    }
+}
+
+/// Table keys of oriented point pairs with as little trigonometry as possible. An angle's bin
+/// follows from its cosine compared with the cosines of the bin edges, a dot product where the
+/// feature needs a cross product, two square roots and an atan2 per angle (voting computes a
+/// key for every scene pair, and the trigonometry was a fifth of its time). A cosine within
+/// [`EDGE_MARGIN`] of an edge is decided by the feature's own atan2, so the keys are exactly
+/// `quant.key(&pair_feature(..))`: tables built before and after agree, and so do the poses.
+#[derive(Debug, Clone)]
+pub struct PairKeyer {
+    quant: PpfQuantisation,
+    /// cos(k pi / angle_bins) for k = 1 .. angle_bins - 1, descending.
+    edges: Vec<f32>,
+}
+
+/// Cosines this close to a bin edge take the exact path. The float error of a unit-vector
+/// cosine is a few 1e-7; the margin also covers normals a little off unit length.
+const EDGE_MARGIN: f32 = 1e-4;
+
+impl PairKeyer {
+    pub fn new(quant: PpfQuantisation) -> Self {
+        let na = quant.angle_bins.max(1);
+        let edges = (1..na).map(|k| (k as f64 * std::f64::consts::PI / na as f64).cos() as f32).collect();
+        Self { quant, edges }
+    }
+
+    /// The bin of the angle between `a` and `b` whose cosine is `c`: the number of edges at
+    /// or above `c` (an angle on an edge belongs to the bin above, as `floor` puts it).
+    #[inline]
+    fn bin(&self, c: f32, a: &Vector3<f32>, b: &Vector3<f32>) -> u32 {
+        let mut bin = 0;
+        let mut near = false;
+        for &e in &self.edges {
+            bin += u32::from(c <= e);
+            near |= (c - e).abs() < EDGE_MARGIN;
+        }
+        if near { self.quant.angle_bin(angle(a, b)) } else { bin }
+    }
+
+    /// The key of the pair ((p1, n1), (p2, n2)) with unit normals, or `None` when the pair is
+    /// longer than the model.
+    #[inline]
+    pub fn key(
+        &self,
+        p1: &Point3<f32>,
+        n1: &Vector3<f32>,
+        p2: &Point3<f32>,
+        n2: &Vector3<f32>,
+    ) -> Option<u32> {
+        let d = p2 - p1;
+        let len = d.norm();
+        let db = self.quant.distance_bin(len)?;
+        // A zero-length pair has zero angles to its normals, as atan2(0, 0) = 0 gives.
+        let (c1, c2) = if len > 0.0 { (n1.dot(&d) / len, n2.dot(&d) / len) } else { (1.0, 1.0) };
+        let na = self.quant.angle_bins;
+        Some(
+            ((db * na + self.bin(c1, n1, &d)) * na + self.bin(c2, n2, &d)) * na
+                + self.bin(n1.dot(n2), n1, n2),
+        )
     }
 }
 
@@ -106,6 +174,7 @@ impl PpfTable {
         assert_eq!(points.len(), normals.len());
         let frames: Vec<Isometry3<f32>> =
             points.iter().zip(normals).map(|(p, n)| local_frame(p, n)).collect();
+        let keyer = PairKeyer::new(quant);
         let mut keyed: Vec<(u32, PairEntry)> =
             Vec::with_capacity(points.len() * points.len().saturating_sub(1));
         for i in 0..points.len() {
@@ -113,8 +182,7 @@ impl PpfTable {
                 if i == j {
                     continue;
                 }
-                let f = pair_feature(&points[i], &normals[i], &points[j], &normals[j]);
-                if let Some(k) = quant.key(&f) {
+                if let Some(k) = keyer.key(&points[i], &normals[i], &points[j], &normals[j]) {
                     keyed.push((k, PairEntry { first: i as u32, alpha: alpha_of(&frames[i], &points[j]) }));
                 }
             }
@@ -201,6 +269,32 @@ mod tests {
             assert!((est * p2 - q2).norm() < 1e-4);
             assert!((est * n1 - m1).norm() < 1e-4);
         }
+    }
+
+    #[test]
+    fn keyer_gives_the_feature_keys() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let q = PpfQuantisation::new(0.01, 15, 0.2);
+        let keyer = PairKeyer::new(q);
+        let (mut same, mut total) = (0, 0);
+        for _ in 0..20_000 {
+            let p1 = Point3::from(Vector3::from_fn(|_, _| rng.random_range(-0.1f32..0.1)));
+            let p2 = Point3::from(Vector3::from_fn(|_, _| rng.random_range(-0.1f32..0.1)));
+            let n1 = Vector3::from_fn(|_, _| rng.random_range(-1.0f32..1.0)).normalize();
+            let n2 = Vector3::from_fn(|_, _| rng.random_range(-1.0f32..1.0)).normalize();
+            let want = q.key(&pair_feature(&p1, &n1, &p2, &n2));
+            total += 1;
+            same += usize::from(keyer.key(&p1, &n1, &p2, &n2) == want);
+        }
+        assert_eq!(same, total, "keys differ");
+        // Exactly on the axes: parallel, orthogonal and opposite normals, and a zero-length pair.
+        let (x, y) = (Vector3::x(), Vector3::y());
+        let (o, p) = (Point3::origin(), Point3::new(0.05, 0.0, 0.0));
+        for (n1, n2) in [(x, x), (x, y), (x, -x), (y, -x)] {
+            assert_eq!(keyer.key(&o, &n1, &p, &n2), q.key(&pair_feature(&o, &n1, &p, &n2)), "{n1:?} {n2:?}");
+        }
+        assert_eq!(keyer.key(&o, &x, &o, &y), q.key(&pair_feature(&o, &x, &o, &y)));
+        assert_eq!(keyer.key(&o, &x, &Point3::new(0.5, 0.0, 0.0), &x), None);
     }
 
     #[test]

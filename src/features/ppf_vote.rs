@@ -8,7 +8,7 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 
-use super::ppf::{PpfTable, alpha_of, local_frame, pair_feature, vote_pose};
+use super::ppf::{PairKeyer, PpfTable, alpha_of, local_frame, vote_pose};
 use crate::deadline::{Deadline, Expired};
 use crate::geometry::{KdIndex, Pose};
 
@@ -67,6 +67,7 @@ pub fn vote(
     let cells = model.points.len() * na;
     let two_pi = std::f32::consts::TAU;
     let alpha_scale = na as f32 / two_pi;
+    let keyer = PairKeyer::new(model.table.quant);
     let votes: Vec<RefVote> = refs
         .par_iter()
         .map_init(
@@ -92,8 +93,7 @@ pub fn vote(
                     if j == r {
                         continue;
                     }
-                    let f = pair_feature(sr, nr, &scene.points[j], &scene.normals[j]);
-                    let Some(key) = model.table.quant.key(&f) else { continue };
+                    let Some(key) = keyer.key(sr, nr, &scene.points[j], &scene.normals[j]) else { continue };
                     let bucket = model.table.bucket(key);
                     if bucket.is_empty() {
                         continue;

@@ -54,10 +54,58 @@ pub struct IcpTarget<'a> {
     pub index: &'a KdIndex,
 }
 
+/// What ICP asks of a target: the nearest point no farther than `max_distance`, with its normal.
+pub trait NearestSurface: Sync {
+    fn nearest_within(&self, p: &Point3<f32>, max_distance: f32) -> Option<(Point3<f32>, Vector3<f32>)>;
+}
+
+impl NearestSurface for IcpTarget<'_> {
+    #[inline]
+    fn nearest_within(&self, p: &Point3<f32>, max_distance: f32) -> Option<(Point3<f32>, Vector3<f32>)> {
+        let nb = self.index.nearest(p)?;
+        (nb.distance <= max_distance).then(|| (self.points[nb.index], self.normals[nb.index]))
+    }
+}
+
+/// The part of a target within a ball, indexed on its own. One refinement asks tens of
+/// thousands of nearest-point queries near one part; a tree of the few thousand scene points
+/// there answers them faster than the whole scene's. A query whose `max_distance`
+/// neighbourhood leaves the ball goes to the whole target, so every answer is the whole
+/// target's (up to ties between equidistant points).
+pub struct CroppedTarget<'a> {
+    full: &'a IcpTarget<'a>,
+    points: Vec<Point3<f32>>,
+    normals: Vec<Vector3<f32>>,
+    index: KdIndex,
+    center: Point3<f32>,
+    radius: f32,
+}
+
+impl<'a> CroppedTarget<'a> {
+    pub fn new(full: &'a IcpTarget<'a>, center: Point3<f32>, radius: f32) -> Self {
+        let ids = full.index.within(&center, radius);
+        let points: Vec<Point3<f32>> = ids.iter().map(|&i| full.points[i]).collect();
+        let normals = ids.iter().map(|&i| full.normals[i]).collect();
+        let index = KdIndex::new(&points);
+        Self { full, points, normals, index, center, radius }
+    }
+}
+
+impl NearestSurface for CroppedTarget<'_> {
+    #[inline]
+    fn nearest_within(&self, p: &Point3<f32>, max_distance: f32) -> Option<(Point3<f32>, Vector3<f32>)> {
+        if (p - self.center).norm() + max_distance > self.radius {
+            return self.full.nearest_within(p, max_distance);
+        }
+        let nb = self.index.nearest(p)?;
+        (nb.distance <= max_distance).then(|| (self.points[nb.index], self.normals[nb.index]))
+    }
+}
+
 /// Refines `init` (source -> target) by point-to-plane ICP.
 pub fn icp_point_to_plane(
     source: &[Point3<f32>],
-    target: &IcpTarget<'_>,
+    target: &impl NearestSurface,
     init: Pose,
     params: &IcpParams,
 ) -> IcpResult {
@@ -69,12 +117,8 @@ pub fn icp_point_to_plane(
         let corr: Vec<(Vector3<f64>, Vector3<f64>, f64)> = moved
             .par_iter()
             .filter_map(|p| {
-                let nb = target.index.nearest(&p.cast::<f32>())?;
-                if nb.distance > params.max_distance {
-                    return None;
-                }
-                let q = target.points[nb.index].cast::<f64>();
-                let n = target.normals[nb.index].cast::<f64>();
+                let (q, n) = target.nearest_within(&p.cast::<f32>(), params.max_distance)?;
+                let (q, n) = (q.cast::<f64>(), n.cast::<f64>());
                 Some((p.coords, n, n.dot(&(p - q))))
             })
             .collect();
@@ -159,6 +203,26 @@ mod tests {
             assert!(translation_error(&r.pose, &Pose::identity()) < 5e-4, "trial {trial}: {r:?}");
             assert!(r.rmse < 2e-4);
             assert!(r.inliers > 1900);
+        }
+    }
+
+    #[test]
+    fn a_cropped_target_answers_as_the_whole() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (tp, tn) = surface(30000, &mut rng);
+        let index = KdIndex::new(&tp);
+        let target = IcpTarget { points: &tp, normals: &tn, index: &index };
+        let (sp, _) = surface(500, &mut rng);
+        let sp: Vec<Point3<f32>> = sp.into_iter().filter(|p| p.x.hypot(p.y) < 0.05).collect();
+        let init = Pose::from_parts(Translation3::new(0.003, -0.002, 0.001), UnitQuaternion::identity());
+        let params = IcpParams::for_voxel(0.004);
+        let whole = icp_point_to_plane(&sp, &target, init, &params);
+        // A ball that holds the source with room to spare, and one so small that most queries
+        // fall outside it and go to the whole target: both give the whole target's answer.
+        for radius in [0.09, 0.02] {
+            let crop = CroppedTarget::new(&target, Point3::new(0.0, 0.0, 0.5), radius);
+            assert!(crop.points.len() < tp.len());
+            assert_eq!(icp_point_to_plane(&sp, &crop, init, &params), whole, "radius {radius}");
         }
     }
 

@@ -6,7 +6,7 @@
 use nalgebra::{Point3, Vector3};
 
 use crate::geometry::Pose;
-use crate::geometry::icp::{IcpParams, IcpResult, IcpTarget, icp_point_to_plane};
+use crate::geometry::icp::{CroppedTarget, IcpParams, IcpResult, IcpTarget, icp_point_to_plane};
 use crate::geometry::transform::{rotate_vectors, transform_points};
 
 /// Camera-facing samples of the model at `pose` (camera at the origin), evenly thinned to at
@@ -35,8 +35,14 @@ pub fn refine(
 ) -> IcpResult {
     let coarse = IcpParams { max_iterations: 15, max_distance: 4.0 * voxel, ..IcpParams::for_voxel(voxel) };
     let fine = IcpParams { max_iterations: 15, max_distance: 1.5 * voxel, ..IcpParams::for_voxel(voxel) };
+    // The scene around the part: every point a sample can reach from where the part starts,
+    // with room for the part to move by a quarter of its size before queries go to the scene.
+    let center = samples.iter().map(|p| p.coords).sum::<Vector3<f32>>() / samples.len().max(1) as f32;
+    let reach = samples.iter().map(|p| (p.coords - center).norm()).fold(0.0f32, f32::max);
+    let at = init.cast::<f32>() * Point3::from(center);
+    let local = CroppedTarget::new(target, at, 1.25 * reach + coarse.max_distance);
     let src = facing_samples(samples, normals, &init, 400);
-    let first = icp_point_to_plane(&src, target, init, &coarse);
+    let first = icp_point_to_plane(&src, &local, init, &coarse);
     let src = facing_samples(samples, normals, &first.pose, 800);
-    icp_point_to_plane(&src, target, first.pose, &fine)
+    icp_point_to_plane(&src, &local, first.pose, &fine)
 }
