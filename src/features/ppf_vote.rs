@@ -8,7 +8,7 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 
-use super::ppf::{PairKeyer, PpfTable, alpha_of, local_frame, vote_pose};
+use super::ppf::{PairEntry, PairKeyer, PpfTable, alpha_of, local_frame, vote_pose};
 use crate::deadline::{Deadline, Expired};
 use crate::geometry::{KdIndex, Pose};
 
@@ -65,8 +65,7 @@ pub fn vote(
 ) -> Result<Vec<RefVote>, Expired> {
     let na = params.alpha_bins as usize;
     let cells = model.points.len() * na;
-    let two_pi = std::f32::consts::TAU;
-    let alpha_scale = na as f32 / two_pi;
+    let alpha_scale = na as f32 / std::f32::consts::TAU;
     let keyer = PairKeyer::new(model.table.quant);
     let votes: Vec<RefVote> = refs
         .par_iter()
@@ -99,15 +98,7 @@ pub fn vote(
                         continue;
                     }
                     touched_any = true;
-                    let a_s = alpha_of(&frame, &scene.points[j]);
-                    for e in bucket {
-                        let mut a = a_s - e.alpha;
-                        if a < 0.0 {
-                            a += two_pi;
-                        }
-                        let bin = ((a * alpha_scale) as usize).min(na - 1);
-                        acc.add(e.first as usize * na + bin);
-                    }
+                    acc.vote_bucket(bucket, alpha_of(&frame, &scene.points[j]), na, alpha_scale);
                 }
                 if !touched_any {
                     return Vec::new();
@@ -135,31 +126,51 @@ pub fn vote(
 /// clearing for the next reference cost what was voted, not the size of the model.
 struct Accumulator {
     counts: Vec<u32>,
-    touched: Vec<u32>,
+    /// The first `touched` entries are the cells voted for; sized for every cell so that a vote
+    /// writes its cell unconditionally and only the count of listed cells depends on the data
+    /// (a branch on "first vote for this cell" mispredicted on most votes).
+    list: Vec<u32>,
+    touched: usize,
 }
 
 impl Accumulator {
     fn new(cells: usize) -> Self {
-        Self { counts: vec![0; cells], touched: Vec::new() }
+        Self { counts: vec![0; cells], list: vec![0; cells + 1], touched: 0 }
     }
 
     #[inline]
     fn add(&mut self, cell: usize) {
         let c = &mut self.counts[cell];
-        if *c == 0 {
-            self.touched.push(cell as u32);
-        }
+        let first = usize::from(*c == 0);
         *c += 1;
+        self.list[self.touched] = cell as u32;
+        self.touched += first;
+    }
+
+    /// The votes of one scene pair: every model pair in its bucket votes for (its first point,
+    /// the scene pair's alpha less its own). The innermost loop of voting, kept free of
+    /// captured state so that nothing is reloaded per entry.
+    #[inline]
+    fn vote_bucket(&mut self, bucket: &[PairEntry], scene_alpha: f32, na: usize, alpha_scale: f32) {
+        for e in bucket {
+            let mut a = scene_alpha - e.alpha;
+            if a < 0.0 {
+                a += std::f32::consts::TAU;
+            }
+            let bin = ((a * alpha_scale) as usize).min(na - 1);
+            self.add(e.first as usize * na + bin);
+        }
     }
 
     /// The `k` largest cells (index, count), largest first, ties to the lower index; leaves
     /// the accumulator empty.
     fn take_top(&mut self, k: usize) -> Vec<(usize, u32)> {
-        let best = top_cells(self.touched.iter().map(|&i| (i as usize, self.counts[i as usize])), k);
-        for &i in &self.touched {
+        let touched = &self.list[..self.touched];
+        let best = top_cells(touched.iter().map(|&i| (i as usize, self.counts[i as usize])), k);
+        for &i in touched {
             self.counts[i as usize] = 0;
         }
-        self.touched.clear();
+        self.touched = 0;
         best
     }
 }
@@ -250,6 +261,6 @@ mod tests {
             acc.add(c);
         }
         assert_eq!(acc.take_top(2), vec![(5, 3), (1, 2)]);
-        assert!(acc.counts.iter().all(|&c| c == 0) && acc.touched.is_empty());
+        assert!(acc.counts.iter().all(|&c| c == 0) && acc.touched == 0);
     }
 }
