@@ -8,6 +8,7 @@
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 
 /// Parameters, in metres; derived from the model by [`PlaneRemoval::for_model`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -83,16 +84,19 @@ pub fn remove_support_planes(
             pl.distance(&points[i]).abs() < params.distance && pl.normal.dot(&normals[i]).abs() > cos_tol
         };
         // Hypotheses from single oriented points: cheap and, on scans, as good as 3-point samples.
-        let mut best: Option<(usize, Plane)> = None;
-        for _ in 0..params.iterations {
-            let i = alive[rng.random_range(0..alive.len())];
-            let pl = Plane { normal: normals[i], offset: -normals[i].dot(&points[i].coords) };
-            // Scoring on every 4th point ranks hypotheses as well and is 4x cheaper.
-            let count = alive.iter().step_by(4).filter(|&&j| is_inlier(&pl, j)).count() * 4;
-            if best.as_ref().is_none_or(|b| count > b.0) {
-                best = Some((count, pl));
-            }
-        }
+        // Drawn first, scored in parallel: the same hypotheses as drawing one at a time.
+        let seeds: Vec<usize> =
+            (0..params.iterations).map(|_| alive[rng.random_range(0..alive.len())]).collect();
+        let scored: Vec<(usize, Plane)> = seeds
+            .par_iter()
+            .map(|&i| {
+                let pl = Plane { normal: normals[i], offset: -normals[i].dot(&points[i].coords) };
+                // Scoring on every 4th point ranks hypotheses as well and is 4x cheaper.
+                (alive.iter().step_by(4).filter(|&&j| is_inlier(&pl, j)).count() * 4, pl)
+            })
+            .collect();
+        // The first of the best counts, as the sequential search kept it.
+        let best = scored.into_iter().reduce(|b, h| if h.0 > b.0 { h } else { b });
         let Some((count, rough)) = best else { break };
         if (count as f32) < params.min_fraction * total as f32 {
             break;
