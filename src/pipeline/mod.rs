@@ -346,7 +346,7 @@ impl Pipeline {
         let mut checked = Vec::with_capacity(hyps.len());
         for h in &hyps {
             job.deadline.check()?;
-            let refined = refine(samples, normals, &target, h.pose, voxel);
+            let refined = refine(samples, normals, model.center, model.radius, &target, h.pose, voxel);
             let (support, cells) = verify(samples, normals, &refined.pose, &scene.range, &vparams);
             checked.push((Evidence::scan_only(support, &vparams), refined.pose, cells));
         }

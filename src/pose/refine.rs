@@ -25,10 +25,13 @@ pub fn facing_samples(
 }
 
 /// Coarse-to-fine ICP: a wide capture range first, then a tight one; the visible set is chosen
-/// again between the two because the first stage can turn the model noticeably.
+/// again between the two because the first stage can turn the model noticeably. `center` and
+/// `radius` bound the samples (the model's own), so the scene around the part is known.
 pub fn refine(
     samples: &[Point3<f32>],
     normals: &[Vector3<f32>],
+    center: Point3<f64>,
+    radius: f64,
     target: &IcpTarget<'_>,
     init: Pose,
     voxel: f32,
@@ -37,10 +40,8 @@ pub fn refine(
     let fine = IcpParams { max_iterations: 15, max_distance: 1.5 * voxel, ..IcpParams::for_voxel(voxel) };
     // The scene around the part: every point a sample can reach from where the part starts,
     // with room for the part to move by a quarter of its size before queries go to the scene.
-    let center = samples.iter().map(|p| p.coords).sum::<Vector3<f32>>() / samples.len().max(1) as f32;
-    let reach = samples.iter().map(|p| (p.coords - center).norm()).fold(0.0f32, f32::max);
-    let at = init.cast::<f32>() * Point3::from(center);
-    let local = CroppedTarget::new(target, at, 1.25 * reach + coarse.max_distance);
+    let at = (init * center).cast::<f32>();
+    let local = CroppedTarget::new(target, at, 1.25 * radius as f32 + coarse.max_distance);
     let src = facing_samples(samples, normals, &init, 400);
     let first = icp_point_to_plane(&src, &local, init, &coarse);
     let src = facing_samples(samples, normals, &first.pose, 800);
