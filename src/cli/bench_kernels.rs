@@ -8,6 +8,7 @@ use std::time::Instant;
 use clap::Args as ClapArgs;
 use focusreg::geometry::ball_query::ball_query;
 use focusreg::geometry::dbscan::dbscan;
+use focusreg::geometry::grid_index::GridIndex;
 use focusreg::geometry::icp::{IcpParams, IcpTarget, icp_point_to_plane};
 use focusreg::geometry::normals::{NormalParams, estimate_normals};
 use focusreg::geometry::procrustes::weighted_procrustes;
@@ -113,6 +114,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 use rayon::prelude::*;
                 let total: usize = pts.par_iter().map(|p| index.knn(p, 16).len()).sum();
                 assert_eq!(total, 16 * n);
+            }),
+        );
+        // The ICP query: the nearest point within 1.5 spacings of a point near the surface.
+        let near: Vec<Point3<f32>> = pts.iter().map(|p| p + Vector3::new(0.0, 0.0, 0.4 * spacing)).collect();
+        let bounded = |nb: Option<focusreg::geometry::Neighbor>| nb.filter(|n| n.distance <= 1.5 * spacing);
+        row(
+            "nearest (k-d tree), all pts",
+            median_ms(r, || {
+                use rayon::prelude::*;
+                let found = near.par_iter().filter(|p| bounded(index.nearest(p)).is_some()).count();
+                assert!(found > n / 2);
+            }),
+        );
+        row("grid build (2-spacing cells)", median_ms(r, || drop(GridIndex::new(&pts, 2.0 * spacing))));
+        let grid = GridIndex::new(&pts, 2.0 * spacing);
+        row(
+            "nearest <= 1.5 sp (grid), all pts",
+            median_ms(r, || {
+                use rayon::prelude::*;
+                let found =
+                    near.par_iter().filter(|p| grid.nearest_within(p, 1.5 * spacing).is_some()).count();
+                assert!(found > n / 2);
             }),
         );
         row(

@@ -5,6 +5,7 @@
 use nalgebra::{Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 use rayon::prelude::*;
 
+use super::grid_index::GridIndex;
 use super::kdtree::KdIndex;
 use super::transform::Pose;
 
@@ -79,25 +80,27 @@ fn nearest_oriented(
 }
 
 /// The part of a target within a ball, indexed on its own. One refinement asks tens of
-/// thousands of nearest-point queries near one part; a tree of the few thousand scene points
-/// there answers them faster than the whole scene's. A query whose `max_distance`
-/// neighbourhood leaves the ball goes to the whole target, so every answer is the whole
-/// target's (up to ties between equidistant points).
+/// thousands of nearest-point queries near one part; a grid of the few thousand scene points
+/// there, in cells of about the scan's spacing, answers them faster than the whole scene's
+/// tree. A query whose `max_distance` neighbourhood leaves the ball goes to the whole target,
+/// so every answer is the whole target's (up to ties between equidistant points).
 pub struct CroppedTarget<'a> {
     full: &'a IcpTarget<'a>,
     points: Vec<Point3<f32>>,
     normals: Vec<Vector3<f32>>,
-    index: KdIndex,
+    index: GridIndex,
     center: Point3<f32>,
     radius: f32,
 }
 
 impl<'a> CroppedTarget<'a> {
-    pub fn new(full: &'a IcpTarget<'a>, center: Point3<f32>, radius: f32) -> Self {
+    /// The target within `radius` of `center`, in grid cells of `cell` metres (the scan's
+    /// point spacing: about one point per cell on a surface).
+    pub fn new(full: &'a IcpTarget<'a>, center: Point3<f32>, radius: f32, cell: f32) -> Self {
         let ids = full.index.within(&center, radius);
         let points: Vec<Point3<f32>> = ids.iter().map(|&i| full.points[i]).collect();
         let normals = ids.iter().map(|&i| full.normals[i]).collect();
-        let index = KdIndex::new(&points);
+        let index = GridIndex::new(&points, cell);
         Self { full, points, normals, index, center, radius }
     }
 }
@@ -108,7 +111,8 @@ impl NearestSurface for CroppedTarget<'_> {
         if (p - self.center).norm() + max_distance > self.radius {
             return self.full.nearest_within(p, max_distance);
         }
-        nearest_oriented(&self.points, &self.normals, &self.index, p, max_distance)
+        let nb = self.index.nearest_within(p, max_distance)?;
+        Some((self.points[nb.index], self.normals[nb.index]))
     }
 }
 
@@ -230,7 +234,7 @@ mod tests {
         // A ball that holds the source with room to spare, and one so small that most queries
         // fall outside it and go to the whole target: both give the whole target's answer.
         for radius in [0.09, 0.02] {
-            let crop = CroppedTarget::new(&target, Point3::new(0.0, 0.0, 0.5), radius);
+            let crop = CroppedTarget::new(&target, Point3::new(0.0, 0.0, 0.5), radius, 0.004);
             assert!(crop.points.len() < tp.len());
             assert_eq!(icp_point_to_plane(&sp, &crop, init, &params), whole, "radius {radius}");
         }

@@ -5,6 +5,7 @@
 
 pub mod ball_query;
 pub mod dbscan;
+pub mod grid_index;
 pub mod icp;
 pub mod kdtree;
 pub mod normals;

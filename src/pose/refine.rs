@@ -41,7 +41,9 @@ pub fn refine(
     // The scene around the part: every point a sample can reach from where the part starts,
     // with room for the part to move by a quarter of its size before queries go to the scene.
     let at = (init * center).cast::<f32>();
-    let local = CroppedTarget::new(target, at, 1.25 * radius as f32 + coarse.max_distance);
+    // Cells of two voxels: a few points each on a surface, and few enough cells that the grid
+    // stays in cache (one-voxel cells spent their time waiting for empty cells' bounds).
+    let local = CroppedTarget::new(target, at, 1.25 * radius as f32 + coarse.max_distance, 2.0 * voxel);
     let src = facing_samples(samples, normals, &init, 400);
     let first = icp_point_to_plane(&src, &local, init, &coarse);
     let src = facing_samples(samples, normals, &first.pose, 800);

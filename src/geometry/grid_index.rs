@@ -1,0 +1,234 @@
+//! Nearest point within a bounded distance, over a uniform grid of cells.
+//!
+//! ICP asks tens of thousands of such queries per refinement, each for the nearest scene point
+//! no farther than a capture range of a few voxels, on a voxel-level scan. Searching the
+//! query's cell and then rings of cells around it, stopping as soon as no unvisited cell can
+//! hold a nearer point, reads a few dozen points where a k-d tree descends and backtracks
+//! through its buckets (refinement 0.7x on dev with cells of two voxels, BENCHMARKS 19).
+//! Distances are computed as kiddo computes them (the sum of squared coordinate differences in
+//! f32), so the answers are the k-d tree's, ties between equidistant points aside.
+
+use nalgebra::Point3;
+
+use super::kdtree::Neighbor;
+
+/// Most cells a grid allocates; a sparser cloud gets coarser cells instead.
+const MAX_CELLS: usize = 1 << 21;
+
+/// Points sorted into cells (compressed rows: `start[c]..start[c + 1]` are cell `c`'s).
+pub struct GridIndex {
+    origin: [f32; 3],
+    cell: f32,
+    inv_cell: f32,
+    dims: [usize; 3],
+    start: Vec<u32>,
+    /// The points in cell order, and the index each had in the input.
+    points: Vec<[f32; 3]>,
+    ids: Vec<u32>,
+}
+
+impl GridIndex {
+    /// Indexes `points` in cells of `cell` metres (made coarser if the bounding box would need
+    /// more than [`MAX_CELLS`]). Non-finite points are left out, so queries never return them.
+    pub fn new(points: &[Point3<f32>], cell: f32) -> Self {
+        assert!(points.len() < u32::MAX as usize, "grid items are u32");
+        let finite = || points.iter().enumerate().filter(|(_, p)| p.coords.iter().all(|c| c.is_finite()));
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        for (_, p) in finite() {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        if lo[0] > hi[0] {
+            lo = [0.0; 3];
+            hi = [0.0; 3];
+        }
+        let mut cell = if cell.is_finite() && cell > 0.0 { cell } else { 1.0 };
+        let dims_for = |cell: f32| [0, 1, 2].map(|k| ((hi[k] - lo[k]) / cell) as usize + 1);
+        while dims_for(cell).iter().product::<usize>() > MAX_CELLS {
+            cell *= 2.0;
+        }
+        let dims = dims_for(cell);
+        let inv_cell = 1.0 / cell;
+        let cell_of = |p: &Point3<f32>| {
+            let c = [0, 1, 2].map(|k| (((p[k] - lo[k]) * inv_cell) as usize).min(dims[k] - 1));
+            (c[2] * dims[1] + c[1]) * dims[0] + c[0]
+        };
+        let cells = dims.iter().product::<usize>();
+        let mut start = vec![0u32; cells + 1];
+        for (_, p) in finite() {
+            start[cell_of(p) + 1] += 1;
+        }
+        for c in 0..cells {
+            start[c + 1] += start[c];
+        }
+        let n = start[cells] as usize;
+        let mut fill = start.clone();
+        let (mut sorted, mut ids) = (vec![[0.0f32; 3]; n], vec![0u32; n]);
+        for (i, p) in finite() {
+            let c = cell_of(p);
+            let slot = fill[c] as usize;
+            sorted[slot] = [p.x, p.y, p.z];
+            ids[slot] = i as u32;
+            fill[c] += 1;
+        }
+        Self { origin: lo, cell, inv_cell, dims, start, points: sorted, ids }
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// The closest point no farther than `max_distance`, if any.
+    pub fn nearest_within(&self, q: &Point3<f32>, max_distance: f32) -> Option<Neighbor> {
+        if self.points.is_empty()
+            || max_distance.is_nan()
+            || max_distance < 0.0
+            || !q.coords.iter().all(|c| c.is_finite())
+        {
+            return None;
+        }
+        let f = [0, 1, 2].map(|k| (q[k] - self.origin[k]) * self.inv_cell);
+        // floor() without the libm call (the portable x86-64 target has no rounding instruction).
+        let c = f.map(|x| {
+            let t = x as i64;
+            if (t as f32) > x { t - 1 } else { t }
+        });
+        // Distance from the query to the nearest face of its own cell: every point outside the
+        // block of rings 0..=k is farther than k cells plus this.
+        let mut margin = 0.5f32;
+        for k in 0..3 {
+            let t = (f[k] - c[k] as f32).clamp(0.0, 1.0);
+            margin = margin.min(t.min(1.0 - t));
+        }
+        let margin = margin * self.cell;
+        let dims = self.dims.map(|d| d as i64);
+        // A query farther than the range from the grid's box has nothing within it (and the
+        // ring arithmetic below stays in bounds).
+        let mut outside = 0.0f32;
+        for k in 0..3 {
+            let hi = self.origin[k] + self.dims[k] as f32 * self.cell;
+            let d = (self.origin[k] - q[k]).max(q[k] - hi).max(0.0);
+            outside += d * d;
+        }
+        if outside > max_distance * max_distance {
+            return None;
+        }
+        let (mut best, mut best_slot) = (f32::INFINITY, usize::MAX);
+        let mut visit = |x: i64, y: i64, z: i64, best: &mut f32| {
+            let cell = ((z * dims[1] + y) * dims[0] + x) as usize;
+            let range = self.start[cell] as usize..self.start[cell + 1] as usize;
+            for (slot, p) in self.points[range.clone()].iter().enumerate() {
+                let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
+                let d2 = 0.0 + dx * dx + dy * dy + dz * dz;
+                if d2 < *best {
+                    *best = d2;
+                    best_slot = range.start + slot;
+                }
+            }
+        };
+        let clip = |lo: i64, hi: i64, k: usize| (lo.max(0), hi.min(dims[k] - 1));
+        for ring in 0i64.. {
+            // The cells at Chebyshev distance `ring` from the query's cell.
+            let (z0, z1) = clip(c[2] - ring, c[2] + ring, 2);
+            for z in z0..=z1 {
+                let (y0, y1) = clip(c[1] - ring, c[1] + ring, 1);
+                for y in y0..=y1 {
+                    let shell_row = (z - c[2]).abs() == ring || (y - c[1]).abs() == ring;
+                    if shell_row {
+                        let (x0, x1) = clip(c[0] - ring, c[0] + ring, 0);
+                        for x in x0..=x1 {
+                            visit(x, y, z, &mut best);
+                        }
+                    } else {
+                        for x in [c[0] - ring, c[0] + ring] {
+                            if (0..dims[0]).contains(&x) {
+                                visit(x, y, z, &mut best);
+                            }
+                        }
+                    }
+                }
+            }
+            let reached = ring as f32 * self.cell + margin;
+            // Stop once nothing unvisited can be nearer than the best (with a hair of slack
+            // for rounding), or farther than the range, or the grid is exhausted.
+            let exhausted = (0..3).all(|k| c[k] - ring <= 0 && c[k] + ring >= dims[k] - 1);
+            if best.sqrt() < reached * (1.0 - 1e-5) || reached > max_distance * (1.0 + 1e-5) || exhausted {
+                break;
+            }
+        }
+        let distance = best.sqrt();
+        (best_slot != usize::MAX && distance <= max_distance)
+            .then(|| Neighbor { index: self.ids[best_slot] as usize, distance })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::geometry::KdIndex;
+
+    /// A wavy sheet and a wall across it, about one point per `v` x `v`: what ICP queries.
+    fn surface(v: f32, rng: &mut ChaCha8Rng) -> Vec<Point3<f32>> {
+        let mut p = Vec::new();
+        for i in 0..50 {
+            for j in 0..50 {
+                let (x, y) =
+                    ((i as f32 + rng.random::<f32>() * 0.3) * v, (j as f32 + rng.random::<f32>() * 0.3) * v);
+                p.push(Point3::new(x, y, 0.3 + 0.01 * (x * 50.0).sin()));
+                if i < 25 && j < 20 {
+                    p.push(Point3::new(x, 0.02, 0.28 + y * 0.3));
+                }
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn answers_as_the_k_d_tree_within_the_range() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let v = 0.0011;
+        let pts = surface(v, &mut rng);
+        let tree = KdIndex::new(&pts);
+        for cell in [v, 1.7 * v, 0.4 * v] {
+            let grid = GridIndex::new(&pts, cell);
+            assert_eq!(grid.len(), pts.len());
+            for range in [1.5 * v, 4.0 * v, 0.0] {
+                for _ in 0..3000 {
+                    // Near the surface, off it, and outside the grid's box.
+                    let b = pts[rng.random_range(0..pts.len())];
+                    let s = rng.random_range(0.0..6.0) * v;
+                    let q = b + nalgebra::Vector3::from_fn(|_, _| rng.random_range(-s..=s));
+                    let want = tree.nearest(&q).filter(|n| n.distance <= range);
+                    assert_eq!(grid.nearest_within(&q, range), want, "cell {cell} range {range} at {q:?}");
+                }
+            }
+            let far = Point3::new(1.0, 1.0, 1.0);
+            assert_eq!(grid.nearest_within(&far, 4.0 * v), None);
+            assert_eq!(grid.nearest_within(&far, 10.0), tree.nearest(&far));
+        }
+    }
+
+    #[test]
+    fn empty_sparse_and_non_finite_input() {
+        assert!(GridIndex::new(&[], 0.001).nearest_within(&Point3::origin(), 1.0).is_none());
+        // Two points a kilometre apart: the cells grow instead of the allocation.
+        let far = [Point3::new(0.0, 0.0, 0.0), Point3::new(1000.0, 1000.0, 1000.0)];
+        let grid = GridIndex::new(&far, 0.001);
+        assert!(grid.start.len() <= MAX_CELLS + 1);
+        assert_eq!(grid.nearest_within(&Point3::new(999.0, 999.0, 999.0), 5.0).map(|n| n.index), Some(1));
+        let with_nan = [Point3::new(f32::NAN, 0.0, 0.0), Point3::new(0.0, 0.0, 0.0)];
+        let grid = GridIndex::new(&with_nan, 0.001);
+        assert_eq!(grid.len(), 1);
+        assert_eq!(grid.nearest_within(&Point3::origin(), 0.1).map(|n| n.index), Some(1));
+        assert!(grid.nearest_within(&Point3::new(f32::NAN, 0.0, 0.0), 0.1).is_none());
+    }
+}
