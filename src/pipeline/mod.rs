@@ -360,8 +360,9 @@ impl Pipeline {
             if calibration.bound_before_surface(&scan_only) < job.min_confidence {
                 continue; // no scene around it could lift it to the minimum
             }
-            let surface_model = surface_model
-                .get_or_insert_with(|| ModelSurface::new(samples, normals, model.center, model.radius));
+            let surface_model = surface_model.get_or_insert_with(|| {
+                ModelSurface::new(samples, normals, model.center, model.radius, vparams.sample_spacing)
+            });
             let surface = surface_evidence(surface_model, &pose, &scene.fine, &vparams);
             let evidence = Evidence { surface, ..scan_only };
             let conf = calibration.probability(&evidence);

@@ -16,6 +16,7 @@ use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::verify::{Support, VerifyParams, confidence as heuristic};
+use crate::geometry::grid_index::GridIndex;
 use crate::geometry::{KdIndex, Pose};
 use crate::scene::OrientedCloud;
 
@@ -52,10 +53,13 @@ const CONTINUATION_NEIGHBOURS: usize = 8;
 
 /// The model's samples indexed in its own frame, built once per proposal: scene points are
 /// taken into the model frame for each hypothesis instead of re-indexing the posed model.
+/// The nearest sample of each scene point comes from a grid (the bounded query ICP uses);
+/// the few points past the surface ask the tree for their nearest several.
 pub struct ModelSurface<'a> {
     samples: &'a [Point3<f32>],
     normals: &'a [Vector3<f32>],
     index: KdIndex,
+    grid: GridIndex,
     center: Point3<f64>,
     /// The model's extent around `center`.
     radius: f64,
@@ -67,8 +71,10 @@ impl<'a> ModelSurface<'a> {
         normals: &'a [Vector3<f32>],
         center: Point3<f64>,
         radius: f64,
+        spacing: f32,
     ) -> Self {
-        Self { samples, normals, index: KdIndex::new(samples), center, radius }
+        let (index, grid) = (KdIndex::new(samples), GridIndex::new(samples, 2.0 * spacing));
+        Self { samples, normals, index, grid, center, radius }
     }
 }
 
@@ -95,12 +101,13 @@ pub fn surface_evidence(
         // The scene point and its normal in the model frame.
         let p = Point3::from(r * scene.points[i].coords + t);
         let np = r * scene.normals[i];
-        let Some(nb) = model.index.nearest(&p) else { continue };
+        // Nothing within `reach` is neither explained nor clutter.
+        let Some(nb) = model.grid.nearest_within(&p, reach) else { continue };
         let parallel = |j: usize| np.dot(&ns[j]).abs() >= cos_agree;
         if nb.distance <= params.tolerance {
             e.explained += 1;
             e.normals_agree += usize::from(parallel(nb.index));
-        } else if nb.distance <= reach {
+        } else {
             // Near an edge the nearest sample is often on the side face: any of the nearest few
             // whose tangent plane the point lies in, with a parallel normal, is continued.
             let continues =
@@ -324,7 +331,7 @@ mod tests {
             let ns = vec![Vector3::new(0.0, 0.0, -1.0); pts.len()];
             OrientedCloud::new(pts, ns)
         };
-        let model = ModelSurface::new(&samples, &normals, Point3::origin(), 0.0075);
+        let model = ModelSurface::new(&samples, &normals, Point3::origin(), 0.0075, params.sample_spacing);
         let big = surface_evidence(&model, &pose, &scene_of(15), &params);
         let alone = surface_evidence(&model, &pose, &scene_of(5), &params);
         let e = |surface| Evidence { surface, ..Evidence::default() };
