@@ -31,6 +31,11 @@ fi
 if [ ! -x "$NEW_BIN" ]; then
   (cd "$ROOT" && cargo build --release --bin focusreg -q)
 fi
+# A base without its own networks would silently run the geometric method under `auto` and
+# compare unlike with unlike (a hand-made base directory holding only a copied binary).
+for dir in "$WT/models" "$ROOT/models"; do
+  [ -d "$dir" ] || { echo "compare: $dir is missing: link the networks there (ln -s)" >&2; exit 2; }
+done
 # Both builds find the same ONNX Runtime library and networks (the base's own models/).
 export ORT_DYLIB_PATH="${ORT_DYLIB_PATH:-$ROOT/.ort/lib/libonnxruntime.so}"
 runs=()
