@@ -14,6 +14,8 @@ use super::kdtree::Neighbor;
 
 /// Most cells a grid allocates; a sparser cloud gets coarser cells instead.
 const MAX_CELLS: usize = 1 << 21;
+/// Queries farther than this many cells outside the grid's box read every point instead.
+const FAR_CELLS: f64 = 64.0;
 
 /// Points sorted into cells (compressed rows: `start[c]..start[c + 1]` are cell `c`'s).
 pub struct GridIndex {
@@ -84,14 +86,33 @@ impl GridIndex {
         self.points.is_empty()
     }
 
-    /// The closest point no farther than `max_distance`, if any.
+    /// The closest point no farther than `max_distance`, if any. The range is what bounds the
+    /// search: an infinite or negative one finds nothing.
     pub fn nearest_within(&self, q: &Point3<f32>, max_distance: f32) -> Option<Neighbor> {
         if self.points.is_empty()
-            || max_distance.is_nan()
+            || !max_distance.is_finite()
             || max_distance < 0.0
             || !q.coords.iter().all(|c| c.is_finite())
         {
             return None;
+        }
+        // A query farther than the range from the grid's box has nothing within it; any other
+        // lies within a finite number of cells of the box, so the ring arithmetic stays small.
+        // (In f64: the squares of f32 distances overflow f32.)
+        let mut outside = 0.0f64;
+        for k in 0..3 {
+            let hi = self.origin[k] as f64 + self.dims[k] as f64 * self.cell as f64;
+            let d = (self.origin[k] as f64 - q[k] as f64).max(q[k] as f64 - hi).max(0.0);
+            outside += d * d;
+        }
+        if outside > max_distance as f64 * max_distance as f64 {
+            return None;
+        }
+        if outside.sqrt() > FAR_CELLS * self.cell as f64 {
+            // Far outside the box but within range (a range of many cells): reading every point
+            // costs less than the empty rings between the query and the box, and keeps the
+            // cell arithmetic below small.
+            return self.nearest_by_scan(q, max_distance);
         }
         let f = [0, 1, 2].map(|k| (q[k] - self.origin[k]) * self.inv_cell);
         // floor() without the libm call (the portable x86-64 target has no rounding instruction).
@@ -108,17 +129,6 @@ impl GridIndex {
         }
         let margin = margin * self.cell;
         let dims = self.dims.map(|d| d as i64);
-        // A query farther than the range from the grid's box has nothing within it (and the
-        // ring arithmetic below stays in bounds).
-        let mut outside = 0.0f32;
-        for k in 0..3 {
-            let hi = self.origin[k] + self.dims[k] as f32 * self.cell;
-            let d = (self.origin[k] - q[k]).max(q[k] - hi).max(0.0);
-            outside += d * d;
-        }
-        if outside > max_distance * max_distance {
-            return None;
-        }
         let (mut best, mut best_slot) = (f32::INFINITY, usize::MAX);
         let mut visit = |x: i64, y: i64, z: i64, best: &mut f32| {
             let cell = ((z * dims[1] + y) * dims[0] + x) as usize;
@@ -160,6 +170,24 @@ impl GridIndex {
             let exhausted = (0..3).all(|k| c[k] - ring <= 0 && c[k] + ring >= dims[k] - 1);
             if best.sqrt() < reached * (1.0 - 1e-5) || reached > max_distance * (1.0 + 1e-5) || exhausted {
                 break;
+            }
+        }
+        let distance = best.sqrt();
+        (best_slot != usize::MAX && distance <= max_distance)
+            .then(|| Neighbor { index: self.ids[best_slot] as usize, distance })
+    }
+}
+
+impl GridIndex {
+    /// [`Self::nearest_within`] by reading every point.
+    fn nearest_by_scan(&self, q: &Point3<f32>, max_distance: f32) -> Option<Neighbor> {
+        let (mut best, mut best_slot) = (f32::INFINITY, usize::MAX);
+        for (slot, p) in self.points.iter().enumerate() {
+            let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
+            let d2 = 0.0 + dx * dx + dy * dy + dz * dz;
+            if d2 < best {
+                best = d2;
+                best_slot = slot;
             }
         }
         let distance = best.sqrt();
@@ -214,6 +242,14 @@ mod tests {
             let far = Point3::new(1.0, 1.0, 1.0);
             assert_eq!(grid.nearest_within(&far, 4.0 * v), None);
             assert_eq!(grid.nearest_within(&far, 10.0), tree.nearest(&far));
+            assert_eq!(grid.nearest_within(&far, f32::INFINITY), None);
+            assert_eq!(grid.nearest_within(&Point3::new(1e30, -1e30, 0.0), 1e6), None);
+            assert_eq!(grid.nearest_within(&Point3::new(3e38, -3e38, 0.0), 1e20), None);
+            // A kilometre off the box with a larger range: every point is read (from there many
+            // points are equally far in f32, so only the distance is compared).
+            let off = Point3::new(1000.0, 0.0, 0.0);
+            let distance = |n: Option<Neighbor>| n.map(|n| n.distance);
+            assert_eq!(distance(grid.nearest_within(&off, 2000.0)), distance(tree.nearest(&off)));
         }
     }
 
