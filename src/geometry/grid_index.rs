@@ -112,7 +112,9 @@ impl GridIndex {
             // Far outside the box but within range (a range of many cells): reading every point
             // costs less than the empty rings between the query and the box, and keeps the
             // cell arithmetic below small.
-            return self.nearest_by_scan(q, max_distance);
+            let mut best = Best::NONE;
+            self.closest_of(0..self.points.len(), q, &mut best);
+            return self.neighbor(best, max_distance);
         }
         let f = [0, 1, 2].map(|k| (q[k] - self.origin[k]) * self.inv_cell);
         // floor() without the libm call (the portable x86-64 target has no rounding instruction).
@@ -129,18 +131,10 @@ impl GridIndex {
         }
         let margin = margin * self.cell;
         let dims = self.dims.map(|d| d as i64);
-        let (mut best, mut best_slot) = (f32::INFINITY, usize::MAX);
-        let mut visit = |x: i64, y: i64, z: i64, best: &mut f32| {
+        let mut best = Best::NONE;
+        let visit = |x: i64, y: i64, z: i64, best: &mut Best| {
             let cell = ((z * dims[1] + y) * dims[0] + x) as usize;
-            let range = self.start[cell] as usize..self.start[cell + 1] as usize;
-            for (slot, p) in self.points[range.clone()].iter().enumerate() {
-                let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
-                let d2 = 0.0 + dx * dx + dy * dy + dz * dz;
-                if d2 < *best {
-                    *best = d2;
-                    best_slot = range.start + slot;
-                }
-            }
+            self.closest_of(self.start[cell] as usize..self.start[cell + 1] as usize, q, best);
         };
         let clip = |lo: i64, hi: i64, k: usize| (lo.max(0), hi.min(dims[k] - 1));
         for ring in 0i64.. {
@@ -168,32 +162,42 @@ impl GridIndex {
             // Stop once nothing unvisited can be nearer than the best (with a hair of slack
             // for rounding), or farther than the range, or the grid is exhausted.
             let exhausted = (0..3).all(|k| c[k] - ring <= 0 && c[k] + ring >= dims[k] - 1);
-            if best.sqrt() < reached * (1.0 - 1e-5) || reached > max_distance * (1.0 + 1e-5) || exhausted {
+            if best.d2.sqrt() < reached * (1.0 - 1e-5) || reached > max_distance * (1.0 + 1e-5) || exhausted {
                 break;
             }
         }
-        let distance = best.sqrt();
-        (best_slot != usize::MAX && distance <= max_distance)
-            .then(|| Neighbor { index: self.ids[best_slot] as usize, distance })
+        self.neighbor(best, max_distance)
+    }
+
+    /// Updates `best` with the points in `slots` (in cell order) nearer to `q`, the squared
+    /// distance summed as kiddo sums it; the first of equal ones is kept.
+    #[inline]
+    fn closest_of(&self, slots: std::ops::Range<usize>, q: &Point3<f32>, best: &mut Best) {
+        for (slot, p) in self.points[slots.clone()].iter().enumerate() {
+            let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
+            let d2 = 0.0 + dx * dx + dy * dy + dz * dz;
+            if d2 < best.d2 {
+                *best = Best { d2, slot: slots.start + slot };
+            }
+        }
+    }
+
+    fn neighbor(&self, best: Best, max_distance: f32) -> Option<Neighbor> {
+        let distance = best.d2.sqrt();
+        (best.slot != usize::MAX && distance <= max_distance)
+            .then(|| Neighbor { index: self.ids[best.slot] as usize, distance })
     }
 }
 
-impl GridIndex {
-    /// [`Self::nearest_within`] by reading every point.
-    fn nearest_by_scan(&self, q: &Point3<f32>, max_distance: f32) -> Option<Neighbor> {
-        let (mut best, mut best_slot) = (f32::INFINITY, usize::MAX);
-        for (slot, p) in self.points.iter().enumerate() {
-            let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
-            let d2 = 0.0 + dx * dx + dy * dy + dz * dz;
-            if d2 < best {
-                best = d2;
-                best_slot = slot;
-            }
-        }
-        let distance = best.sqrt();
-        (best_slot != usize::MAX && distance <= max_distance)
-            .then(|| Neighbor { index: self.ids[best_slot] as usize, distance })
-    }
+/// The nearest point seen so far: squared distance and slot in cell order.
+#[derive(Clone, Copy)]
+struct Best {
+    d2: f32,
+    slot: usize,
+}
+
+impl Best {
+    const NONE: Best = Best { d2: f32::INFINITY, slot: usize::MAX };
 }
 
 #[cfg(test)]

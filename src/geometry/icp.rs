@@ -63,20 +63,9 @@ pub trait NearestSurface: Sync {
 impl NearestSurface for IcpTarget<'_> {
     #[inline]
     fn nearest_within(&self, p: &Point3<f32>, max_distance: f32) -> Option<(Point3<f32>, Vector3<f32>)> {
-        nearest_oriented(self.points, self.normals, self.index, p, max_distance)
+        let nb = self.index.nearest(p)?;
+        (nb.distance <= max_distance).then(|| (self.points[nb.index], self.normals[nb.index]))
     }
-}
-
-#[inline]
-fn nearest_oriented(
-    points: &[Point3<f32>],
-    normals: &[Vector3<f32>],
-    index: &KdIndex,
-    p: &Point3<f32>,
-    max_distance: f32,
-) -> Option<(Point3<f32>, Vector3<f32>)> {
-    let nb = index.nearest(p)?;
-    (nb.distance <= max_distance).then(|| (points[nb.index], normals[nb.index]))
 }
 
 /// The part of a target within a ball, indexed on its own. One refinement asks tens of

@@ -10,7 +10,7 @@
 //! The features are ratios, free of the part's size and the scan's density, so one fitted
 //! calibration ([`Calibration`]) serves parts it never saw.
 
-use std::sync::LazyLock;
+use std::sync::{LazyLock, OnceLock};
 
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -54,11 +54,11 @@ const CONTINUATION_NEIGHBOURS: usize = 8;
 /// The model's samples indexed in its own frame, built once per proposal: scene points are
 /// taken into the model frame for each hypothesis instead of re-indexing the posed model.
 /// The nearest sample of each scene point comes from a grid (the bounded query ICP uses);
-/// the few points past the surface ask the tree for their nearest several.
+/// the few points past the surface ask a tree, built on first use, for their nearest several.
 pub struct ModelSurface<'a> {
     samples: &'a [Point3<f32>],
     normals: &'a [Vector3<f32>],
-    index: KdIndex,
+    index: OnceLock<KdIndex>,
     grid: GridIndex,
     center: Point3<f64>,
     /// The model's extent around `center`.
@@ -73,8 +73,8 @@ impl<'a> ModelSurface<'a> {
         radius: f64,
         spacing: f32,
     ) -> Self {
-        let (index, grid) = (KdIndex::new(samples), GridIndex::new(samples, 2.0 * spacing));
-        Self { samples, normals, index, grid, center, radius }
+        let grid = GridIndex::new(samples, 2.0 * spacing);
+        Self { samples, normals, index: OnceLock::new(), grid, center, radius }
     }
 }
 
@@ -110,10 +110,11 @@ pub fn surface_evidence(
         } else {
             // Near an edge the nearest sample is often on the side face: any of the nearest few
             // whose tangent plane the point lies in, with a parallel normal, is continued.
-            let continues =
-                model.index.knn_within(&p, CONTINUATION_NEIGHBOURS, reach).iter().any(|n| {
-                    parallel(n.index) && ns[n.index].dot(&(p - pts[n.index])).abs() <= params.tolerance
-                });
+            let index = model.index.get_or_init(|| KdIndex::new(model.samples));
+            let continues = index
+                .knn_within(&p, CONTINUATION_NEIGHBOURS, reach)
+                .iter()
+                .any(|n| parallel(n.index) && ns[n.index].dot(&(p - pts[n.index])).abs() <= params.tolerance);
             e.clutter += usize::from(continues);
         }
     }
