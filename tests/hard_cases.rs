@@ -6,7 +6,7 @@
 //! What a robot acts on is every returned pose, so the floors are on the pooled precision of
 //! the poses (from `bench`'s reliability report) and on the number of poses in empty bins.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 mod common;
 use common::focusreg_ok;
@@ -22,6 +22,13 @@ fn bench(
     empty: bool,
     seed: u64,
 ) -> serde_json::Value {
+    let set = synth_set(dir, name, target, distractors, empty, seed);
+    bench_set(dir, &set, name, &[])
+}
+
+/// Three bins of `target` (5-10 copies, or none when `empty`) with 6-12 copies of
+/// `distractors` mixed in, under `dir/name`.
+fn synth_set(dir: &Path, name: &str, target: &str, distractors: &[&str], empty: bool, seed: u64) -> PathBuf {
     let set = dir.join(name);
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let mut args = vec!["synth".to_string(), "--mesh".into(), format!("builtin:{target}")];
@@ -36,9 +43,20 @@ fn bench(
         args.extend(["--n-min", "5", "--n-max", "10"].map(String::from));
     }
     focusreg_ok(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    let summary = dir.join(format!("{name}.json"));
-    let pred = dir.join(format!("{name}-pred"));
-    focusreg_ok(&["bench", "--set", &s(&set), "--pred-out", &s(&pred), "--json", &s(&summary)]);
+    set
+}
+
+/// Benches `set` with the default request plus `extra` flags (results under `dir/run*`) and
+/// returns the summary's scores.
+fn bench_set(dir: &Path, set: &Path, run: &str, extra: &[&str]) -> serde_json::Value {
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let summary = dir.join(format!("{run}.json"));
+    let pred = dir.join(format!("{run}-pred"));
+    let mut args = vec!["bench", "--set"];
+    let (set, pred_s, summary_s) = (s(set), s(&pred), s(&summary));
+    args.extend([set.as_str(), "--pred-out", &pred_s, "--json", &summary_s]);
+    args.extend(extra);
+    focusreg_ok(&args);
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&summary).unwrap()).unwrap();
     v["eval"].clone()
 }
@@ -84,6 +102,35 @@ fn bins_without_the_model_get_no_poses() {
         assert_eq!(r["empty_scenes"], 3, "{name}: {r}");
         assert_eq!(r["poses_in_empty_scenes"], 0, "{name}: poses returned in bins without a {target}: {r}");
     }
+}
+
+/// A cell controller that names the other parts its bin holds (`bench --also-model`, the
+/// request's several models): the parts are resolved together, so poses of the target on a
+/// bracket's leg or a box's face can go to those parts. Only the target's poses are scored, so
+/// a bracket or box pose leaking into them would count as wrong.
+#[test]
+fn naming_the_other_parts_leaves_no_more_wrong_poses() {
+    let tmp = tempfile::tempdir().unwrap();
+    let set = synth_set(tmp.path(), "tee", "tee", &["bracket", "box"], false, 916_000);
+    let (poses, right, targets) = pooled(&bench_set(tmp.path(), &set, "alone", &[]));
+    let named = bench_set(
+        tmp.path(),
+        &set,
+        "named",
+        &["--also-model", "builtin:bracket", "--also-model", "builtin:box"],
+    );
+    let (poses_named, right_named, _) = pooled(&named);
+    eprintln!(
+        "tee alone: {right} of {poses} right; with bracket and box named: {right_named} of {poses_named}; {targets} targets"
+    );
+    assert!(
+        poses_named - right_named <= poses - right,
+        "naming the other parts gave {} wrong poses, the tee alone {}",
+        poses_named - right_named,
+        poses - right
+    );
+    assert!(right_named + 1 >= right, "naming the other parts lost tees: {right_named} right, alone {right}");
+    assert!(right_named * 10 >= targets * 7, "{right_named} of {targets} tees found");
 }
 
 /// Below what the default request reaches on these seeds (41 of 44 poses right, 41 of 43

@@ -20,7 +20,7 @@ use focusreg::focus::{Center, FocusError, Focuser};
 use focusreg::geometry::transform::pose_from_row_major;
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::{FocusMethod, Method};
-use focusreg::scene::SceneData;
+use focusreg::scene::{Acquisition, SceneData};
 
 use super::common::Masks;
 use nalgebra::{Point3, Vector3};
@@ -62,6 +62,11 @@ pub struct Args {
     /// object per line (what `train/fit_confidence.py` fits the confidence on).
     #[arg(long)]
     features_out: Option<PathBuf>,
+    /// Also ask for this part (a CAD mesh in metres, or `builtin:NAME`; repeatable) in every
+    /// scene, as a cell controller naming everything its bin holds would: the parts are
+    /// resolved together, and only the set's own part is written and scored.
+    #[arg(long = "also-model", value_name = "MESH")]
+    also_model: Vec<String>,
     #[command(flatten)]
     opts: super::common::RegisterArgs,
 }
@@ -97,6 +102,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut models: BTreeMap<String, Arc<PreparedModel>> = BTreeMap::new();
     let mut per_object_count: BTreeMap<String, usize> = BTreeMap::new();
     let mut runs = Vec::new();
+    let extras = args
+        .also_model
+        .iter()
+        .map(|spec| {
+            let (mesh, _) = focusreg::synth::load_model(spec).with_context(|| format!("reading {spec}"))?;
+            let m = Arc::new(
+                PreparedModel::prepare(&mesh, &PrepareParams::default())
+                    .with_context(|| format!("preparing {spec}"))?,
+            );
+            loaded.attach(&m).with_context(|| format!("model branches of {spec}"))?;
+            Ok(m)
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
     for entry in &set.scenes {
         if !args.only.is_empty() && !args.only.contains(&entry.name) {
             continue;
@@ -139,9 +157,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let num_points = scan.len();
         let load_ms = t.elapsed().as_secs_f64() * 1e3;
         let mark = focusreg::memory::mark();
-        let result = pipeline
-            .register(&scan, model, &options)
-            .with_context(|| format!("registering {}", entry.name))?;
+        let result = if extras.is_empty() {
+            pipeline.register(&scan, model, &options)
+        } else {
+            let asked: Vec<_> = std::iter::once(Arc::clone(model)).chain(extras.iter().cloned()).collect();
+            pipeline.register_models(&scan, Acquisition::Unknown, &asked, &options).map(|mut r| {
+                r.instances.retain(|i| i.model == 0);
+                r
+            })
+        }
+        .with_context(|| format!("registering {}", entry.name))?;
         let heap_bytes = focusreg::memory::peak_since(mark);
         result.to_prediction_file().write(&PredictionFile::path_for(&args.pred_out, &entry.name))?;
         eprintln!(
@@ -204,6 +229,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "matching": format!("{:?}", options.matching),
             "rounds": options.rounds,
             "gt_centers": args.gt_centers,
+            "also_models": args.also_model,
         },
     });
     // Scoring, if the set has ground truth.
@@ -220,49 +246,64 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if let Some(path) = &args.features_out {
             super::eval::write_features(path, &args.pred_out, &report)?;
         }
-        let truths = center_truths(&scored, &runs, &models)?;
-        let score_at = |hit: &dyn Fn(&PreparedModel) -> f64| -> Vec<CenterScore> {
-            runs.iter()
-                .zip(&truths)
-                .map(|(r, t)| score_centers(&r.centers, t, hit(&models[&r.object])))
-                .collect()
-        };
-        let centers = score_at(&|m| CENTER_HIT_FRACTION * m.radius);
-        println!("{:28} {:>6} {:>7} {:>7} {:>9}", "focusing (centers)", "scenes", "MR", "MP", "RMSE mm");
-        let mut by_object: BTreeMap<&str, Vec<CenterScore>> = BTreeMap::new();
-        for (r, s) in runs.iter().zip(&centers) {
-            by_object.entry(r.object.as_str()).or_default().push(*s);
+        if !extras.is_empty() {
+            println!(
+                "focusing (centers): not scored with --also-model (every asked part's centers are mixed)"
+            );
+        } else {
+            score_focusing(&scored, &runs, &models, &mut summary)?;
         }
-        for (obj, s) in by_object
-            .iter()
-            .map(|(k, v)| (k.to_string(), v.clone()))
-            .chain([("ALL".to_string(), centers.clone())])
-        {
-            let (mr, mp, rmse) = summarise(&s);
-            println!("{:28} {:>6} {:>7.2} {:>7.2} {:>9.2}", obj, s.len(), 100.0 * mr, 100.0 * mp, 1e3 * rmse);
-        }
-        let (mr, mp, rmse) = summarise(&centers);
-        summary["centers"] = serde_json::json!({"MR": mr, "MP": mp, "RMSE_m": rmse});
-        // How far off the centers are: the same measure with looser hit radii, and with the
-        // criterion the reference code's focusing diagnostic really applies (see
-        // `reference_code_hit_radius`), which is what the paper's Table 3 figures were
-        // measured with.
-        let mut sweep = Vec::new();
-        println!("{:28} {:>7} {:>7} {:>9}", "centers, hit radius", "MR", "MP", "RMSE mm");
-        for (label, s) in CENTER_SWEEP
-            .iter()
-            .map(|&f| (format!("{f} x radius"), score_at(&|m| f * m.radius)))
-            .chain([("reference code".to_string(), score_at(&|m| reference_code_hit_radius(&m.extents)))])
-        {
-            let (mr, mp, rmse) = summarise(&s);
-            println!("{:28} {:>7.2} {:>7.2} {:>9.2}", label, 100.0 * mr, 100.0 * mp, 1e3 * rmse);
-            sweep.push(serde_json::json!({"hit": label, "MR": mr, "MP": mp, "RMSE_m": rmse}));
-        }
-        summary["centers_sweep"] = serde_json::Value::Array(sweep);
     }
     if let Some(p) = &args.json {
         std::fs::write(p, serde_json::to_string_pretty(&summary)? + "\n")?;
     }
+    Ok(())
+}
+
+/// The focusing stage's centers against the true ones: per object at the paper's hit radius,
+/// then at looser radii.
+fn score_focusing(
+    scored: &BenchSet,
+    runs: &[SceneRun],
+    models: &BTreeMap<String, Arc<PreparedModel>>,
+    summary: &mut serde_json::Value,
+) -> anyhow::Result<()> {
+    let truths = center_truths(scored, runs, models)?;
+    let score_at = |hit: &dyn Fn(&PreparedModel) -> f64| -> Vec<CenterScore> {
+        runs.iter().zip(&truths).map(|(r, t)| score_centers(&r.centers, t, hit(&models[&r.object]))).collect()
+    };
+    let centers = score_at(&|m| CENTER_HIT_FRACTION * m.radius);
+    println!("{:28} {:>6} {:>7} {:>7} {:>9}", "focusing (centers)", "scenes", "MR", "MP", "RMSE mm");
+    let mut by_object: BTreeMap<&str, Vec<CenterScore>> = BTreeMap::new();
+    for (r, s) in runs.iter().zip(&centers) {
+        by_object.entry(r.object.as_str()).or_default().push(*s);
+    }
+    for (obj, s) in by_object
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.clone()))
+        .chain([("ALL".to_string(), centers.clone())])
+    {
+        let (mr, mp, rmse) = summarise(&s);
+        println!("{:28} {:>6} {:>7.2} {:>7.2} {:>9.2}", obj, s.len(), 100.0 * mr, 100.0 * mp, 1e3 * rmse);
+    }
+    let (mr, mp, rmse) = summarise(&centers);
+    summary["centers"] = serde_json::json!({"MR": mr, "MP": mp, "RMSE_m": rmse});
+    // How far off the centers are: the same measure with looser hit radii, and with the
+    // criterion the reference code's focusing diagnostic really applies (see
+    // `reference_code_hit_radius`), which is what the paper's Table 3 figures were
+    // measured with.
+    let mut sweep = Vec::new();
+    println!("{:28} {:>7} {:>7} {:>9}", "centers, hit radius", "MR", "MP", "RMSE mm");
+    for (label, s) in CENTER_SWEEP
+        .iter()
+        .map(|&f| (format!("{f} x radius"), score_at(&|m| f * m.radius)))
+        .chain([("reference code".to_string(), score_at(&|m| reference_code_hit_radius(&m.extents)))])
+    {
+        let (mr, mp, rmse) = summarise(&s);
+        println!("{:28} {:>7.2} {:>7.2} {:>9.2}", label, 100.0 * mr, 100.0 * mp, 1e3 * rmse);
+        sweep.push(serde_json::json!({"hit": label, "MR": mr, "MP": mp, "RMSE_m": rmse}));
+    }
+    summary["centers_sweep"] = serde_json::Value::Array(sweep);
     Ok(())
 }
 
