@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
-use focusreg::cloud::{ReadOptions, read_cloud, read_mesh};
+use focusreg::cloud::{Mesh, ReadOptions, read_cloud, read_mesh};
 use focusreg::dataset::BenchSet;
 use focusreg::deadline::Deadline;
 use focusreg::eval::centers::{CenterScore, score_centers, summarise};
@@ -22,7 +22,7 @@ use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::pipeline::{FocusMethod, Method};
 use focusreg::scene::{Acquisition, SceneData};
 
-use super::common::Masks;
+use super::common::{Loaded, Masks};
 use nalgebra::{Point3, Vector3};
 
 #[derive(ClapArgs, Debug)]
@@ -64,7 +64,8 @@ pub struct Args {
     features_out: Option<PathBuf>,
     /// Also ask for this part (a CAD mesh in metres, or `builtin:NAME`; repeatable) in every
     /// scene, as a cell controller naming everything its bin holds would: the parts are
-    /// resolved together, and only the set's own part is written and scored.
+    /// resolved together, and only the set's own part is written and scored (`--max-instances`
+    /// bounds the instances of every part asked for, before that).
     #[arg(long = "also-model", value_name = "MESH")]
     also_model: Vec<String>,
     #[command(flatten)]
@@ -107,12 +108,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .map(|spec| {
             let (mesh, _) = focusreg::synth::load_model(spec).with_context(|| format!("reading {spec}"))?;
-            let m = Arc::new(
-                PreparedModel::prepare(&mesh, &PrepareParams::default())
-                    .with_context(|| format!("preparing {spec}"))?,
-            );
-            loaded.attach(&m).with_context(|| format!("model branches of {spec}"))?;
-            Ok(m)
+            prepare(&mesh, spec, &loaded)
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
     for entry in &set.scenes {
@@ -130,11 +126,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let t = Instant::now();
             let path = set.model_path(info);
             let mesh = read_mesh(&path, &read).with_context(|| format!("reading {}", path.display()))?;
-            let m = Arc::new(
-                PreparedModel::prepare(&mesh, &PrepareParams::default())
-                    .with_context(|| format!("preparing {object}"))?,
-            );
-            loaded.attach(&m).with_context(|| format!("model branches of {object}"))?;
+            let m = prepare(&mesh, object, &loaded)?;
             eprintln!("prepared {object} in {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
             models.insert(object.to_string(), m);
         }
@@ -258,6 +250,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::fs::write(p, serde_json::to_string_pretty(&summary)? + "\n")?;
     }
     Ok(())
+}
+
+/// A part prepared with the default parameters, with the loaded networks' model branches.
+fn prepare(mesh: &Mesh, name: &str, loaded: &Loaded) -> anyhow::Result<Arc<PreparedModel>> {
+    let m = Arc::new(
+        PreparedModel::prepare(mesh, &PrepareParams::default())
+            .with_context(|| format!("preparing {name}"))?,
+    );
+    loaded.attach(&m).with_context(|| format!("model branches of {name}"))?;
+    Ok(m)
 }
 
 /// The focusing stage's centers against the true ones: per object at the paper's hit radius,
