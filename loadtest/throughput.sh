@@ -7,7 +7,9 @@
 #    the scenes SET/scenes/OBJECT_*; the server's CPU seconds per request give its ceiling
 #    (cores / CPU-s per request) and the share of it the clients reached.
 # 2. Open loop at $LOAD (default 0.7) times that ceiling, $OPEN_REQUESTS requests (default 150),
-#    latency from each request's scheduled time: p50, p99, and what was not answered.
+#    latency from each request's scheduled time: p50, p99, and what was not answered. $RATE
+#    (req/s) fixes the open-loop rate instead, so that two builds compared alternately meet the
+#    same load (each run's own ceiling varies by several percent on the same build).
 # Prints both checks of issue 20 (share >= 90 %; p99 <= 3 x p50 with nothing dropped) and writes
 # OUT_DIR/closed.csv, OUT_DIR/open.csv. Extra server flags in $SERVE_ARGS.
 set -euo pipefail
@@ -30,9 +32,9 @@ echo "== closed loop: $CLIENTS clients, $CLOSED_REQUESTS requests"
 load_scenes "$SET" "$OBJ" --timeout-ms "$TIMEOUT_MS" --concurrency "$CLIENTS" --requests "$CLOSED_REQUESTS" --duration-s 600 --csv "$OUT/closed.csv"
 ceiling=$(col "$OUT/closed.csv" cpu_ceiling_rps)
 share=$(col "$OUT/closed.csv" ceiling_share)
-rate=$(python3 -c "print(round($LOAD * $ceiling, 3))")
+rate=${RATE:-$(python3 -c "print(round($LOAD * $ceiling, 3))")}
 
-echo "== open loop: $rate req/s ($LOAD x the ceiling $ceiling req/s), $OPEN_REQUESTS requests"
+echo "== open loop: $rate req/s (the ceiling: $ceiling req/s), $OPEN_REQUESTS requests"
 load_scenes "$SET" "$OBJ" --timeout-ms "$TIMEOUT_MS" --rate "$rate" --requests "$OPEN_REQUESTS" --duration-s 1800 --csv "$OUT/open.csv"
 
 python3 - "$OUT/open.csv" "$share" "$ceiling" "$rate" <<'EOF'
