@@ -106,10 +106,12 @@ fn bins_without_the_model_get_no_poses() {
 
 /// A cell controller that names the other parts its bin holds (`bench --also-model`, the
 /// request's several models): the parts are resolved together, so poses of the target on a
-/// bracket's leg or a box's face can go to those parts. Only the target's poses are scored, so
-/// a bracket or box pose leaking into them would count as wrong.
+/// bracket's leg or a box's face can go to those parts, and a tee whose stem would sit inside a
+/// found box is impossible (`pose::collision`). Only the target's poses are scored, so a
+/// bracket or box pose leaking into them would count as wrong. On this seed: the tee alone 14
+/// of 32 poses right; named, 14 of 28 before the collision check, 14 of 22 with it.
 #[test]
-fn naming_the_other_parts_leaves_no_more_wrong_poses() {
+fn naming_the_other_parts_removes_wrong_poses() {
     let tmp = tempfile::tempdir().unwrap();
     let set = synth_set(tmp.path(), "tee", "tee", &["bracket", "box"], false, 916_000);
     let (poses, right, targets) = pooled(&bench_set(tmp.path(), &set, "alone", &[]));
@@ -123,11 +125,10 @@ fn naming_the_other_parts_leaves_no_more_wrong_poses() {
     eprintln!(
         "tee alone: {right} of {poses} right; with bracket and box named: {right_named} of {poses_named}; {targets} targets"
     );
+    let (wrong, wrong_named) = (poses - right, poses_named - right_named);
     assert!(
-        poses_named - right_named <= poses - right,
-        "naming the other parts gave {} wrong poses, the tee alone {}",
-        poses_named - right_named,
-        poses - right
+        wrong_named * 2 <= wrong,
+        "naming the other parts gave {wrong_named} wrong poses, the tee alone {wrong}: not half as many"
     );
     assert!(right_named + 1 >= right, "naming the other parts lost tees: {right_named} right, alone {right}");
     assert!(right_named * 10 >= targets * 7, "{right_named} of {targets} tees found");

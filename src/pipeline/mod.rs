@@ -28,6 +28,7 @@ use crate::geometry::Pose;
 use crate::geometry::icp::IcpTarget;
 use crate::matching::{Hypothesis, MatchError, Matcher};
 use crate::model::PreparedModel;
+use crate::pose::collision::{Placed, impossible};
 use crate::pose::dedup::{Candidate, suppress_duplicates, suppress_duplicates_by};
 use crate::pose::evidence::{Calibration, Evidence, ModelSurface, surface_evidence};
 use crate::pose::picking::{PosedSurface, mutual_occlusion, visibility};
@@ -454,6 +455,15 @@ pub async fn register_models_staged<R: StageRunner>(
     }
     let t = Instant::now();
     if models.len() > 1 {
+        // Parts of different models that would occupy the same space: the one mostly inside
+        // the other goes, whatever its confidence (see `pose::collision`).
+        let placed: Vec<Placed> = pool
+            .iter()
+            .map(|c| Placed { model: c.payload.model, pose: c.payload.pose, center: c.payload.center })
+            .collect();
+        let prepared: Vec<&PreparedModel> = models.iter().map(|(_, m)| &**m).collect();
+        let mut gone = impossible(&placed, &prepared).into_iter();
+        pool.retain(|_| !gone.next().unwrap_or(false));
         let distances: Vec<f64> = models.iter().map(|(_, m)| duplicate_distance(m)).collect();
         pool = suppress_duplicates_by(
             pool,

@@ -2,6 +2,7 @@
 //! the pose, calibrated confidence and duplicate suppression.
 
 pub mod canonical;
+pub mod collision;
 pub mod dedup;
 pub mod evidence;
 pub mod picking;
