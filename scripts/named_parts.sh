@@ -3,9 +3,10 @@
 # made by scripts/hard_sets.sh, `focusreg bench --also-model` on that part's scenes with the two
 # parts mixed into them (read from the scenes' gt.json), scoring only the target's poses.
 #
-#   scripts/named_parts.sh SET PARTS_DIR OUT_DIR   e.g. scripts/named_parts.sh /tmp/hard/eval/mixed shared-parts /tmp/np
+#   scripts/named_parts.sh SET PARTS_DIR OUT_DIR   e.g. scripts/named_parts.sh /tmp/hard/eval/mixed /tmp/hard/parts /tmp/np
 #
-# PARTS_DIR holds the meshes that are not built-in (NAME.obj, as hard_sets.sh used them).
+# PARTS_DIR holds the meshes that are not built-in (NAME.obj): the parts folder hard_sets.sh
+# made beside its output (`hard_sets.sh eval /tmp/hard/eval` puts them in /tmp/hard/parts).
 # Prints one line per target (TP / FP at the default threshold, poses in scenes without the
 # target) and the totals. $FOCUSREG_BIN picks the binary.
 set -euo pipefail

@@ -95,8 +95,14 @@ pub fn impossible(placed: &[Placed], models: &[&PreparedModel]) -> Vec<bool> {
             }
         }
     }
+    settle(overlaps, placed.len())
+}
+
+/// The candidates (of `n`) that `overlaps` (share inside, the candidate inside, the other)
+/// remove, deepest first, each only while both of its pair are still there.
+fn settle(mut overlaps: Vec<(f64, usize, usize)>, n: usize) -> Vec<bool> {
     overlaps.sort_by(|x, y| y.0.total_cmp(&x.0));
-    let mut out = vec![false; placed.len()];
+    let mut out = vec![false; n];
     for (_, inside, other) in overlaps {
         if !out[inside] && !out[other] {
             out[inside] = true;
@@ -148,15 +154,17 @@ mod tests {
         // some overlap of the bounding spheres, but no surface deep inside the other.
         let touching = at(0, &tee, 0.5 * boxed.extents.x + 0.5 * tee.extents.x + 2.0 * boxed.voxel, 0.5);
         assert_eq!(impossible(&[touching, box_pose], &models), [false, false]);
-        // A tee sunk in the box that also reaches into a second box: it alone goes.
-        let mut second = at(1, &boxed, 0.0, 0.5);
-        second.pose.translation.vector.x += 0.6 * boxed.extents.x;
-        second.center = second.pose * boxed.center;
-        let s2 = share_inside(&tee, &tee_in.pose, &Solid::new(&boxed), &second.pose, 2.0 * boxed.voxel);
-        assert!(s2 < s, "the second box holds less of the tee ({s2} vs {s})");
-        assert_eq!(impossible(&[tee_in, box_pose, second], &models), [true, false, false]);
         // Two instances of one model are the duplicate suppression's business, not this.
         let twice = at(1, &boxed, 0.001, 0.5);
         assert_eq!(impossible(&[twice, box_pose], &models), [false, false]);
+    }
+
+    #[test]
+    fn the_deepest_overlap_is_settled_first() {
+        // 0 sunk deep in 1, and 2 slightly inside 0: once 0 is gone, 2 has nothing to lose to.
+        assert_eq!(settle(vec![(0.15, 2, 0), (0.6, 0, 1)], 3), [true, false, false]);
+        // Unrelated overlaps each remove their own.
+        assert_eq!(settle(vec![(0.2, 0, 1), (0.3, 3, 2)], 4), [true, false, false, true]);
+        assert_eq!(settle(Vec::new(), 2), [false, false]);
     }
 }
