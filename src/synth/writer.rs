@@ -15,7 +15,7 @@ use serde_json::{Map, Value, json};
 
 use super::SynthConfig;
 use super::bin::{BinSpec, bin_for};
-use super::placement::index;
+use super::placement::{BodyKind, index};
 use super::scene::{
     STREAM_COUNT, STREAM_DISTRACTORS, SceneParams, SensorParams, Setup, SimScene, simulate, stream,
 };
@@ -236,6 +236,22 @@ fn model_info(model: &Mesh, size: &ModelSize, sym: &Symmetries, file: &str, cfg:
     }
 }
 
+/// The distractor parts of a pile, each `{part, pose}` with its camera-frame pose (row-major);
+/// the random box / cylinder clutter, which has no part name, is left out. A pile's clutter
+/// is its `n_clutter` random shapes followed by the named parts, in the order given.
+fn distractor_poses(sim: &SimScene, setup: &Setup, n_clutter: usize, names: &[&str]) -> Vec<Value> {
+    sim.pile
+        .bodies
+        .iter()
+        .filter_map(|b| match b.kind {
+            BodyKind::Clutter(k) if k >= n_clutter => names.get(k - n_clutter).map(|name| {
+                json!({ "part": name, "pose": rounded(pose_to_row_major(&(setup.t_cam_world * b.pose)), 8).to_vec() })
+            }),
+            _ => None,
+        })
+        .collect()
+}
+
 fn write_scene(
     dir: &Path,
     sim: &SimScene,
@@ -286,6 +302,10 @@ fn write_scene(
     stats_extra.insert("clutter".into(), json!(cfg.clutter));
     // Other parts in this bin: not in `instances`, a correct result has no pose on them.
     stats_extra.insert("distractors".into(), json!(distractors));
+    // Where they lie (camera frame, their mesh frame): what a request naming those parts can be
+    // scored against; the target's scorer never reads it.
+    stats_extra
+        .insert("distractor_poses".into(), json!(distractor_poses(sim, setup, cfg.clutter, distractors)));
     stats_extra.insert("sensor".into(), sensor_json(&cfg.sensor));
     stats_extra.insert("generator".into(), json!("focusreg synth (height-field drop, exact z-buffer)"));
     let stats = SceneStats {
@@ -490,6 +510,25 @@ mod tests {
             let names = stats.extra["distractors"].as_array().unwrap();
             assert_eq!(names.len(), 4);
             assert!(names.iter().all(|n| ["gear_z12", "gear_small"].contains(&n.as_str().unwrap())));
+            // Each named part's pose, in the bin (camera frame written, checked in the world's).
+            let placed = stats.extra["distractor_poses"].as_array().unwrap();
+            let mut placed_parts: Vec<&str> = placed.iter().map(|p| p["part"].as_str().unwrap()).collect();
+            let mut named: Vec<&str> = names.iter().map(|n| n.as_str().unwrap()).collect();
+            placed_parts.sort_unstable();
+            named.sort_unstable();
+            assert_eq!(placed_parts, named);
+            let world = crate::geometry::transform::pose_from_row_major(
+                gt.camera.as_ref().unwrap().t_cam_world.as_ref().unwrap(),
+            )
+            .unwrap()
+            .inverse();
+            let [hx, hy, _] = stats.bin_inner_xyz_m.map(|v| v / 2.0);
+            for p in placed {
+                let m: Vec<f64> = p["pose"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+                let pose = crate::geometry::transform::pose_from_row_major(&m).unwrap();
+                let at = world * pose * nalgebra::Point3::origin();
+                assert!(at.x.abs() < hx && at.y.abs() < hy && at.z > 0.0, "{p}: not in the bin ({at:?})");
+            }
             assert_eq!(n_plain, 0);
             assert!(n_mixed > 1000, "{n_mixed} distractor points");
         }
