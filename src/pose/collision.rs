@@ -54,14 +54,18 @@ pub fn share_inside(a: &PreparedModel, pose_a: &Pose, b: &Solid<'_>, pose_b: &Po
         return 0.0;
     }
     let to_b = (pose_b.inverse() * pose_a).cast::<f32>();
+    // No point beyond the bounding sphere is inside: the cheap test first, as overlapping
+    // spheres mostly put few of `a`'s samples within `b`'s.
+    let (center, radius) = (b.model.center.cast::<f32>(), b.model.radius as f32);
     let inside = points
         .iter()
         .filter(|p| {
             let q = to_b * **p;
-            b.index.nearest(&q).is_some_and(|n| {
-                let s = b.model.samples.points[n.index];
-                ((s - q).dot(&normals[n.index]) as f64) > depth
-            })
+            (q - center).norm_squared() <= radius * radius
+                && b.index.nearest(&q).is_some_and(|n| {
+                    let s = b.model.samples.points[n.index];
+                    ((s - q).dot(&normals[n.index]) as f64) > depth
+                })
         })
         .count();
     inside as f64 / points.len() as f64
@@ -73,7 +77,9 @@ pub fn share_inside(a: &PreparedModel, pose_a: &Pose, b: &Solid<'_>, pose_b: &Po
 /// impossible removes nothing more: a wrong pose sunk into one part must not also take a
 /// right one that it merely grazes.
 pub fn impossible(placed: &[Placed], models: &[&PreparedModel]) -> Vec<bool> {
-    let solids: Vec<Solid<'_>> = models.iter().map(|m| Solid::new(m)).collect();
+    // Indexed only for models in some overlapping pair: most requests have none.
+    let solids: Vec<std::cell::OnceCell<Solid<'_>>> = models.iter().map(|_| Default::default()).collect();
+    let solid = |k: usize| solids[k].get_or_init(|| Solid::new(models[k]));
     // (share inside, the candidate inside, the other)
     let mut overlaps: Vec<(f64, usize, usize)> = Vec::new();
     for i in 0..placed.len() {
@@ -87,8 +93,8 @@ pub fn impossible(placed: &[Placed], models: &[&PreparedModel]) -> Vec<bool> {
                 continue;
             }
             let depth = DEPTH_VOXELS * ma.voxel.max(mb.voxel);
-            let a_in_b = share_inside(ma, &a.pose, &solids[b.model], &b.pose, depth);
-            let b_in_a = share_inside(mb, &b.pose, &solids[a.model], &a.pose, depth);
+            let a_in_b = share_inside(ma, &a.pose, solid(b.model), &b.pose, depth);
+            let b_in_a = share_inside(mb, &b.pose, solid(a.model), &a.pose, depth);
             let overlap = if a_in_b >= b_in_a { (a_in_b, i, j) } else { (b_in_a, j, i) };
             if overlap.0 > MAX_INSIDE {
                 overlaps.push(overlap);
