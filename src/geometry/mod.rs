@@ -8,6 +8,7 @@ pub mod dbscan;
 pub mod grid_index;
 pub mod icp;
 pub mod kdtree;
+pub mod near_symmetry;
 pub mod normals;
 pub mod procrustes;
 pub mod sampling;

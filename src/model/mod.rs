@@ -14,7 +14,7 @@ use crate::geometry::voxel::voxel_downsample;
 
 /// Bumped whenever the content or meaning of [`PreparedModel`] changes, so that a model stored
 /// by an older build is recomputed instead of misread.
-pub const FEATURE_VERSION: u32 = 5;
+pub const FEATURE_VERSION: u32 = 6;
 
 /// How a model is prepared; the defaults follow the model's own size.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -94,6 +94,10 @@ pub struct PreparedModel {
     /// Model-frame transforms under which the part looks the same (identity excluded), found
     /// at upload ([`PreparedModel::find_symmetries`]); empty when none, or not searched.
     pub symmetries: Vec<crate::geometry::Pose>,
+    /// Model-frame turns under which the part looks almost, but not exactly, the same (a
+    /// rotor about its shaft): each found pose is also tried turned by them
+    /// ([`crate::pose::ambiguity`]). Empty for most parts.
+    pub near_symmetries: Vec<crate::geometry::Pose>,
     /// Identifies this preparation (a hash of its parameters and samples): the key under
     /// which the learned layer keeps each network's features of the model.
     pub fingerprint: u64,
@@ -172,6 +176,12 @@ impl PreparedModel {
         let normals = ppf_points.normals.as_ref().expect("sampled clouds carry normals");
         let ppf = PpfTable::build(&ppf_points.points, normals, quant, params.ppf_bucket_cap);
         let fingerprint = fingerprint(params, voxel, &samples);
+        let near_symmetries = crate::geometry::near_symmetry::near_symmetries(
+            &samples.points,
+            samples.normals.as_deref().expect("sampled clouds carry normals"),
+            size.center,
+            voxel,
+        );
         Self {
             feature_version: FEATURE_VERSION,
             params: *params,
@@ -187,6 +197,7 @@ impl PreparedModel {
             ppf_points,
             ppf,
             symmetries: Vec::new(),
+            near_symmetries,
             fingerprint,
         }
     }

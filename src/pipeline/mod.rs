@@ -28,6 +28,7 @@ use crate::geometry::Pose;
 use crate::geometry::icp::IcpTarget;
 use crate::matching::{Hypothesis, MatchError, Matcher};
 use crate::model::PreparedModel;
+use crate::pose::ambiguity::{TurnedModel, resolve_turn};
 use crate::pose::collision::{Placed, impossible};
 use crate::pose::dedup::{Candidate, suppress_duplicates, suppress_duplicates_by};
 use crate::pose::evidence::{Calibration, Evidence, ModelSurface, surface_evidence};
@@ -355,36 +356,58 @@ impl Pipeline {
         checked.sort_by(|a, b| b.0.heuristic.total_cmp(&a.0.heuristic));
         let calibration = Calibration::embedded();
         // Indexed on first use: often no hypothesis of a proposal gets that far.
-        let mut surface_model = None;
+        let surface_model = std::cell::OnceCell::new();
+        // A pose with its scan test, checked against the scene around it too.
+        let candidate = |pose: Pose, scan_only: Evidence, cells: Vec<(i32, i32)>| -> Candidate<Instance> {
+            let surface_model = surface_model.get_or_init(|| {
+                ModelSurface::new(samples, normals, model.center, model.radius, vparams.sample_spacing)
+            });
+            let surface = surface_evidence(surface_model, &pose, &scene.fine, &vparams);
+            let evidence = Evidence { surface, ..scan_only };
+            let confidence = calibration.probability(&evidence);
+            let center = pose * model.center;
+            let payload = Instance {
+                pose,
+                confidence,
+                center,
+                inlier_ratio: evidence.support.consistency(),
+                visibility: visibility(evidence.support.supported, samples.len()),
+                occlusion: 0.0,
+                evidence,
+                model: 0,
+            };
+            Candidate { center, confidence, cells, payload }
+        };
         let mut best: Option<Candidate<Instance>> = None;
         for (scan_only, pose, cells) in checked.into_iter().take(SCENE_CHECKED_HYPOTHESES) {
             if calibration.bound_before_surface(&scan_only) < job.min_confidence {
                 continue; // no scene around it could lift it to the minimum
             }
-            let surface_model = surface_model.get_or_insert_with(|| {
-                ModelSurface::new(samples, normals, model.center, model.radius, vparams.sample_spacing)
-            });
-            let surface = surface_evidence(surface_model, &pose, &scene.fine, &vparams);
-            let evidence = Evidence { surface, ..scan_only };
-            let conf = calibration.probability(&evidence);
-            let center = pose * model.center;
-            let inlier_ratio = evidence.support.consistency();
-            let visibility = visibility(evidence.support.supported, samples.len());
-            let inst = Instance {
-                pose,
-                confidence: conf,
-                center,
-                inlier_ratio,
-                visibility,
-                occlusion: 0.0,
-                evidence,
-                model: 0,
-            };
-            if best.as_ref().is_none_or(|b| conf > b.confidence) {
-                best = Some(Candidate { center, confidence: conf, cells, payload: inst });
+            let c = candidate(pose, scan_only, cells);
+            if best.as_ref().is_none_or(|b| c.confidence > b.confidence) {
+                best = Some(c);
             }
         }
-        let found = best.filter(|c| c.confidence >= job.min_confidence);
+        let mut found = best.filter(|c| c.confidence >= job.min_confidence);
+        if let Some(f) = found.as_mut().filter(|_| !model.near_symmetries.is_empty()) {
+            job.deadline.check()?;
+            // A nearly round part: the turn of the pose that fits the scan best.
+            let turned = TurnedModel {
+                samples,
+                normals,
+                center: model.center,
+                radius: model.radius,
+                voxel,
+                turns: &model.near_symmetries,
+            };
+            let support = &f.payload.evidence.support;
+            if let Some((pose, support, cells)) =
+                resolve_turn(&turned, &target, &f.payload.pose, support, &scene.range, &vparams)
+            {
+                *f = candidate(pose, Evidence::scan_only(support, &vparams), cells);
+            }
+        }
+        let found = found.filter(|c| c.confidence >= job.min_confidence);
         Ok(MatchOutcome { found, match_ms, refine_ms: ms_since(t) })
     }
 }

@@ -36,16 +36,45 @@ pub fn refine(
     init: Pose,
     voxel: f32,
 ) -> IcpResult {
-    let coarse = IcpParams { max_iterations: 15, max_distance: 4.0 * voxel, ..IcpParams::for_voxel(voxel) };
-    let fine = IcpParams { max_iterations: 15, max_distance: 1.5 * voxel, ..IcpParams::for_voxel(voxel) };
-    // The scene around the part: every point a sample can reach from where the part starts,
-    // with room for the part to move by a quarter of its size before queries go to the scene.
-    let at = (init * center).cast::<f32>();
+    let local = around(target, init * center, radius, voxel);
+    let first = stage(Stage::Coarse, samples, normals, &local, init, voxel);
+    stage(Stage::Fine, samples, normals, &local, first.pose, voxel)
+}
+
+/// The scene around a part at `at`: every point a sample can reach from there, with room for
+/// the part to move by a quarter of its size before queries go to the whole scene.
+pub fn around<'a>(target: &'a IcpTarget<'a>, at: Point3<f64>, radius: f64, voxel: f32) -> CroppedTarget<'a> {
     // Cells of two voxels: a few points each on a surface, and few enough cells that the grid
     // stays in cache (one-voxel cells spent their time waiting for empty cells' bounds).
-    let local = CroppedTarget::new(target, at, 1.25 * radius as f32 + coarse.max_distance, 2.0 * voxel);
-    let src = facing_samples(samples, normals, &init, 400);
-    let first = icp_point_to_plane(&src, &local, init, &coarse);
-    let src = facing_samples(samples, normals, &first.pose, 800);
-    icp_point_to_plane(&src, &local, first.pose, &fine)
+    CroppedTarget::new(target, at.cast::<f32>(), 1.25 * radius as f32 + COARSE_REACH * voxel, 2.0 * voxel)
+}
+
+/// The two stages of [`refine`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// Wide: a capture range of four voxels on up to 400 facing samples.
+    Coarse,
+    /// Tight: a voxel and a half on up to 800, the facing samples chosen again.
+    Fine,
+}
+
+/// Capture range of the coarse stage (voxels).
+const COARSE_REACH: f32 = 4.0;
+
+/// One stage of ICP (15 iterations) from `init` against the scene around the part.
+pub fn stage(
+    which: Stage,
+    samples: &[Point3<f32>],
+    normals: &[Vector3<f32>],
+    local: &CroppedTarget<'_>,
+    init: Pose,
+    voxel: f32,
+) -> IcpResult {
+    let (reach, max) = match which {
+        Stage::Coarse => (COARSE_REACH, 400),
+        Stage::Fine => (1.5, 800),
+    };
+    let params = IcpParams { max_iterations: 15, max_distance: reach * voxel, ..IcpParams::for_voxel(voxel) };
+    let src = facing_samples(samples, normals, &init, max);
+    icp_point_to_plane(&src, local, init, &params)
 }

@@ -41,6 +41,11 @@ pub struct Support {
     /// principal variance). A pose supported by a flat patch alone is ambiguous with every
     /// other part that has such a patch (a tee seen only by its flange, on a bracket's leg).
     pub relief: f64,
+    /// Mean misfit of the observable samples, in tolerances: |depth difference| / tolerance
+    /// where supported, 1 where violating or without a return. Finer than `consistency`,
+    /// which counts every sample within the tolerance as a hit: it tells apart two turns of a
+    /// nearly round part that the tolerance scores alike ([`super::ambiguity`]).
+    pub fit_error: f64,
 }
 
 impl Support {
@@ -139,6 +144,10 @@ pub fn verify(
         }
     }
     probe_outline(&nearest, coarse, scan, params.tolerance, &mut s);
+    let seen = s.supported + s.violating + s.unknown;
+    if seen > 0 {
+        s.fit_error = (residual + (s.violating + s.unknown) as f64) / seen as f64;
+    }
     if s.supported > 0 {
         s.mean_residual = residual / s.supported as f64;
         s.relief = relief(&supported_pts);
