@@ -327,6 +327,13 @@ fn a_symmetric_part_gets_the_same_pose_in_every_rescan() {
     // The hexagonal nut: six turns about its axis, each with a flip (the identity not listed).
     let symmetries = info["symmetries"].as_array().expect("symmetries listed");
     assert_eq!(symmetries.len(), 11, "{info}");
+    let syms: Vec<Pose> = symmetries
+        .iter()
+        .map(|m| {
+            let m: Vec<f64> = m.as_array().expect("16 numbers").iter().map(|x| x.as_f64().unwrap()).collect();
+            pose_from_row_major(&m).expect("a rigid transform")
+        })
+        .collect();
     let scan = read_cloud(&set.scene_path(&set.scenes()[0]), &ReadOptions::default()).unwrap();
     let rt = runtime();
     let c = rt.block_on(server.client());
@@ -337,7 +344,7 @@ fn a_symmetric_part_gets_the_same_pose_in_every_rescan() {
     };
     let first = register(rescan(&scan.points, 3e-4, 1));
     assert!(first.instances.len() >= 3, "{} instances", first.instances.len());
-    let mut compared = 0;
+    let (mut compared, mut at_tie) = (0, 0);
     for seed in [2, 3] {
         let again = register(rescan(&scan.points, 3e-4, seed));
         for a in &first.instances {
@@ -345,13 +352,40 @@ fn a_symmetric_part_gets_the_same_pose_in_every_rescan() {
                 continue;
             };
             let (pa, pb) = (pose_from_row_major(&a.pose).unwrap(), pose_from_row_major(&b.pose).unwrap());
-            // The plain rotation error, no symmetry allowed: the same grasp each time.
+            // The plain rotation error, no symmetry allowed: the same grasp each time, except
+            // where the part sits at the rule's tie (two equivalent poses whose x axes are as
+            // close to +x), where a re-scan's few tenths of a degree may pick the other one:
+            // then it must be the same placement, and the tie within the re-scans' spread.
             let dr = rotation_error_deg(&pa, &pb);
-            assert!(dr < 3.0, "re-scan {seed}: the instance at {:?} turned by {dr:.1} degrees", center(a));
+            if dr >= 3.0 {
+                let same_placement = syms.iter().any(|s| rotation_error_deg(&pa, &(pb * s)) < 3.0);
+                let margin = tie_margin_deg(&pa, &syms);
+                assert!(
+                    same_placement && margin < 3.0,
+                    "re-scan {seed}: the instance at {:?} turned by {dr:.1} degrees, {margin:.1} degrees from a tie",
+                    center(a)
+                );
+                at_tie += 1;
+            }
             compared += 1;
         }
     }
     assert!(compared + 2 >= 2 * first.instances.len(), "only {compared} instances found again");
+    assert!(at_tie * 2 <= compared, "{at_tie} of {compared} instances turned at a tie");
+}
+
+/// How far apart (degrees) the canonical rule's first and second choices are: the angles to
+/// the frame's +x of the model x axes of the poses equivalent to `pose` that share its z axis
+/// (`pose/canonical.rs`). Near zero, the part sits where the rule's choice flips.
+fn tie_margin_deg(pose: &Pose, symmetries: &[Pose]) -> f64 {
+    let z = pose.rotation * nalgebra::Vector3::z();
+    let mut angles: Vec<f64> = std::iter::once(*pose)
+        .chain(symmetries.iter().map(|s| pose * s))
+        .filter(|p| (p.rotation * nalgebra::Vector3::z()).dot(&z) >= 0.996)
+        .map(|p| (p.rotation * nalgebra::Vector3::x()).x.clamp(-1.0, 1.0).acos().to_degrees())
+        .collect();
+    angles.sort_by(f64::total_cmp);
+    angles.get(1).map_or(f64::INFINITY, |second| second - angles[0])
 }
 
 /// `PUT /v1/cameras/{id}` stores a camera's calibration once; `camera=ID` on register stands

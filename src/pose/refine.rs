@@ -52,16 +52,21 @@ pub fn around<'a>(target: &'a IcpTarget<'a>, at: Point3<f64>, radius: f64, voxel
 /// The two stages of [`refine`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
-    /// Wide: a capture range of four voxels on up to 400 facing samples.
+    /// Wide: a capture range of four voxels on up to 400 facing samples, 6 iterations.
     Coarse,
-    /// Tight: a voxel and a half on up to 800, the facing samples chosen again.
+    /// Tight: a voxel and a half on up to 800, the facing samples chosen again, 15 iterations.
     Fine,
 }
 
 /// Capture range of the coarse stage (voxels).
 const COARSE_REACH: f32 = 4.0;
 
-/// One stage of ICP (15 iterations) from `init` against the scene around the part.
+/// One stage of ICP from `init` against the scene around the part.
+///
+/// The coarse stage only has to bring the pose within the fine stage's reach: 6 iterations
+/// instead of 15 gave the same answers within a few poses on dev, the hard sets and the fit
+/// sets, at a fifth less refinement time; fewer fine iterations lost poses on the fit sets
+/// (BENCHMARKS section 25).
 pub fn stage(
     which: Stage,
     samples: &[Point3<f32>],
@@ -70,11 +75,12 @@ pub fn stage(
     init: Pose,
     voxel: f32,
 ) -> IcpResult {
-    let (reach, max) = match which {
-        Stage::Coarse => (COARSE_REACH, 400),
-        Stage::Fine => (1.5, 800),
+    let (reach, max, iterations) = match which {
+        Stage::Coarse => (COARSE_REACH, 400, 6),
+        Stage::Fine => (1.5, 800, 15),
     };
-    let params = IcpParams { max_iterations: 15, max_distance: reach * voxel, ..IcpParams::for_voxel(voxel) };
+    let params =
+        IcpParams { max_iterations: iterations, max_distance: reach * voxel, ..IcpParams::for_voxel(voxel) };
     let src = facing_samples(samples, normals, &init, max);
     icp_point_to_plane(&src, local, init, &params)
 }
