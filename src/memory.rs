@@ -2,14 +2,28 @@
 //! global allocator that counts the bytes it holds and the most it held since the last reset.
 //!
 //! The binary installs [`CountingAllocator`]; a program that does not gets `None` from
-//! [`peak_since`], not a made-up zero. Counting costs two relaxed atomic operations per
-//! allocation, and a third when a new peak is reached.
+//! [`peak_since`], not a made-up zero. Each thread adds up its allocations and frees in a
+//! thread-local balance and passes it to the shared counters only once it reaches
+//! [`FLUSH_BYTES`] either way: an atomic counter updated on every allocation bounced between
+//! the cores and cost 10-20 % on the parallel neighbour searches (BENCHMARKS 26). The counts
+//! are therefore exact to within `FLUSH_BYTES` per thread, far below a registration's MiB.
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, AtomicIsize, Ordering};
 
-static CURRENT: AtomicUsize = AtomicUsize::new(0);
-static PEAK: AtomicUsize = AtomicUsize::new(0);
+/// Bytes held by the process as the threads last reported them (signed: one thread may report
+/// a free before the thread that allocated it reports the allocation).
+static CURRENT: AtomicIsize = AtomicIsize::new(0);
+static PEAK: AtomicIsize = AtomicIsize::new(0);
+
+/// A thread's unreported balance is passed on once it reaches this many bytes either way.
+pub const FLUSH_BYTES: isize = 64 << 10;
+
+thread_local! {
+    /// Constant-initialised and without a destructor, so using it never allocates.
+    static PENDING: Cell<isize> = const { Cell::new(0) };
+}
 static INSTALLED: AtomicBool = AtomicBool::new(false);
 
 /// The system allocator, counting.
@@ -22,7 +36,7 @@ unsafe impl GlobalAlloc for CountingAllocator {
         // SAFETY: the caller upholds `GlobalAlloc::alloc`'s contract, passed on as is.
         let p = unsafe { System.alloc(layout) };
         if !p.is_null() {
-            grew(layout.size());
+            changed(layout.size() as isize);
         }
         p
     }
@@ -31,7 +45,7 @@ unsafe impl GlobalAlloc for CountingAllocator {
         // SAFETY: as for `alloc`.
         let p = unsafe { System.alloc_zeroed(layout) };
         if !p.is_null() {
-            grew(layout.size());
+            changed(layout.size() as isize);
         }
         p
     }
@@ -39,23 +53,42 @@ unsafe impl GlobalAlloc for CountingAllocator {
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         // SAFETY: `ptr` was allocated by this allocator (that is, by `System`) with `layout`.
         unsafe { System.dealloc(ptr, layout) };
-        CURRENT.fetch_sub(layout.size(), Ordering::Relaxed);
+        changed(-(layout.size() as isize));
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         // SAFETY: as for `dealloc`, and `new_size` is the caller's valid request.
         let p = unsafe { System.realloc(ptr, layout, new_size) };
         if !p.is_null() {
-            CURRENT.fetch_sub(layout.size(), Ordering::Relaxed);
-            grew(new_size);
+            changed(new_size as isize - layout.size() as isize);
         }
         p
     }
 }
 
+/// Adds `delta` bytes to this thread's balance, reporting it once large enough (or at once
+/// where the thread's storage is gone, as it is while a thread exits).
 #[inline]
-fn grew(size: usize) {
-    let now = CURRENT.fetch_add(size, Ordering::Relaxed) + size;
+fn changed(delta: isize) {
+    let full = PENDING.try_with(|p| {
+        let v = p.get() + delta;
+        if v.abs() >= FLUSH_BYTES {
+            p.set(0);
+            Some(v)
+        } else {
+            p.set(v);
+            None
+        }
+    });
+    match full {
+        Ok(None) => {}
+        Ok(Some(v)) => report(v),
+        Err(_) => report(delta),
+    }
+}
+
+fn report(delta: isize) {
+    let now = CURRENT.fetch_add(delta, Ordering::Relaxed) + delta;
     if now > PEAK.load(Ordering::Relaxed) {
         PEAK.fetch_max(now, Ordering::Relaxed);
     }
@@ -67,7 +100,7 @@ fn grew(size: usize) {
 /// A point to measure from: the bytes held now, which also become the peak.
 #[derive(Debug, Clone, Copy)]
 pub struct Mark {
-    held: usize,
+    held: isize,
 }
 
 /// Starts a measurement (resets the peak to what is held now).
@@ -81,7 +114,9 @@ pub fn mark() -> Mark {
 /// allocator is not the program's allocator. With other threads allocating meanwhile, their
 /// share is in it too: it measures the process.
 pub fn peak_since(mark: Mark) -> Option<usize> {
-    INSTALLED.load(Ordering::Relaxed).then(|| PEAK.load(Ordering::Relaxed).saturating_sub(mark.held))
+    INSTALLED
+        .load(Ordering::Relaxed)
+        .then(|| PEAK.load(Ordering::Relaxed).saturating_sub(mark.held).max(0) as usize)
 }
 
 #[cfg(test)]

@@ -10,7 +10,7 @@ use focusreg::geometry::ball_query::ball_query;
 use focusreg::geometry::dbscan::dbscan;
 use focusreg::geometry::grid_index::GridIndex;
 use focusreg::geometry::icp::{IcpParams, IcpTarget, icp_point_to_plane};
-use focusreg::geometry::normals::{NormalParams, estimate_normals};
+use focusreg::geometry::normals::{NormalParams, estimate_normals, estimate_normals_within};
 use focusreg::geometry::procrustes::weighted_procrustes;
 use focusreg::geometry::transform::{random_rotation, transform_points};
 use focusreg::geometry::voxel::voxel_grid_indexed;
@@ -160,6 +160,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }),
         );
         let grid = voxel_grid_indexed(&pts, 2.0 * spacing as f64).points;
+        // The scene's normals: 12 neighbours within 3 voxels on the voxel-level points.
+        let (voxel, grid_index) = (2.0 * spacing, KdIndex::new(&grid));
+        row(
+            "normals k=12 r=3 voxels on 2 mm grid, k-d tree",
+            median_ms(r, || {
+                drop(estimate_normals(
+                    &grid,
+                    &grid,
+                    &grid_index,
+                    NormalParams { k: 12, radius: Some(3.0 * voxel) },
+                    Point3::origin(),
+                ))
+            }),
+        );
+        row(
+            "normals k=12 r=3 voxels on 2 mm grid, cell grid",
+            median_ms(r, || drop(estimate_normals_within(&grid, 12, 3.0 * voxel, Point3::origin()))),
+        );
+        row(
+            "  its neighbour search only",
+            median_ms(r, || {
+                use rayon::prelude::*;
+                let cells = GridIndex::new(&grid, 3.0 * voxel);
+                let total: usize = grid.par_iter().map(|p| cells.knn_within(p, 12, 3.0 * voxel).len()).sum();
+                assert!(total >= grid.len());
+            }),
+        );
         row("DBSCAN eps 3 mm on 2 mm grid", median_ms(r, || drop(dbscan(&grid, 3.0 * spacing, 4))));
         row(
             "ball query r=2 cm cap 4096 x100",

@@ -204,8 +204,12 @@ impl RegisterArgs {
         let sessions = rayon::current_num_threads();
         let models_dir =
             self.models_dir.clone().unwrap_or_else(focusreg::learned::runtime::default_models_dir);
+        // One request at a time here, and the focusing network is the one stage that runs on one
+        // thread while the others wait: its session gets every core (the whole network 0.78x on
+        // dev, BENCHMARKS 26). The service keeps one thread per session, its parallelism coming
+        // from concurrent requests.
         let focus_net = load_net(wanted.focus, auto, models_dir.join("focus"), "focusing", |d| {
-            FocusNetwork::load(d, sessions, 1)
+            FocusNetwork::load(d, 1, sessions)
         })?;
         let match_net = load_net(wanted.matching, auto, models_dir.join("match"), "matching", |d| {
             let mut net = MatchNetwork::load(d, sessions, 1)?;

@@ -169,6 +169,59 @@ impl GridIndex {
         self.neighbor(best, max_distance)
     }
 
+    /// Up to `k` closest points no farther than `radius`, nearest first (as
+    /// [`KdIndex::knn_within`](super::KdIndex::knn_within) answers, ties between equidistant
+    /// points aside). Reads every cell the ball touches, so it suits a radius of about a cell:
+    /// the normals' neighbourhoods of a voxel-level scan, with cells of that radius.
+    pub fn knn_within(&self, q: &Point3<f32>, k: usize, radius: f32) -> Vec<Neighbor> {
+        let mut found: Vec<(f32, u32)> = Vec::with_capacity(4 * k);
+        if self.points.is_empty()
+            || k == 0
+            || radius.is_nan()
+            || radius < 0.0
+            || !q.coords.iter().all(|c| c.is_finite())
+        {
+            return Vec::new();
+        }
+        let r2 = radius * radius;
+        // The block of cells the ball's bounding box overlaps, clipped to the grid (in f64, so
+        // that a query far outside cannot overflow the cell arithmetic).
+        let span = |k: usize| {
+            let lo = ((q[k] - radius - self.origin[k]) as f64 * self.inv_cell as f64).floor();
+            let hi = ((q[k] + radius - self.origin[k]) as f64 * self.inv_cell as f64).floor();
+            let top = self.dims[k] as f64 - 1.0;
+            (lo.max(0.0), hi.min(top))
+        };
+        let [(x0, x1), (y0, y1), (z0, z1)] = [span(0), span(1), span(2)];
+        if x0 > x1 || y0 > y1 || z0 > z1 {
+            return Vec::new();
+        }
+        let [x0, x1, y0, y1, z0, z1] = [x0, x1, y0, y1, z0, z1].map(|v| v as usize);
+        for z in z0..=z1 {
+            for y in y0..=y1 {
+                // Cells x0..=x1 of one row are contiguous in cell order.
+                let row = (z * self.dims[1] + y) * self.dims[0];
+                let slots = self.start[row + x0] as usize..self.start[row + x1 + 1] as usize;
+                for slot in slots {
+                    let p = &self.points[slot];
+                    let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
+                    let d2 = 0.0 + dx * dx + dy * dy + dz * dz;
+                    if d2 <= r2 {
+                        found.push((d2, self.ids[slot]));
+                    }
+                }
+            }
+        }
+        // All within the radius first (a few dozen), then the k nearest of them, in order.
+        let by = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        if found.len() > k {
+            found.select_nth_unstable_by(k - 1, by);
+            found.truncate(k);
+        }
+        found.sort_unstable_by(by);
+        found.into_iter().map(|(d2, id)| Neighbor { index: id as usize, distance: d2.sqrt() }).collect()
+    }
+
     /// Updates `best` with the points in `slots` (in cell order) nearer to `q`, the squared
     /// distance summed as kiddo sums it; the first of equal ones is kept.
     #[inline]
@@ -222,6 +275,36 @@ mod tests {
             }
         }
         p
+    }
+
+    #[test]
+    fn k_nearest_within_a_radius_as_the_k_d_tree() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let v = 0.0011;
+        let pts = surface(v, &mut rng);
+        let tree = KdIndex::new(&pts);
+        for cell in [3.0 * v, v, 7.0 * v] {
+            let grid = GridIndex::new(&pts, cell);
+            for (k, radius) in [(12, 3.0 * v), (1, 2.0 * v), (40, 5.0 * v), (5, 0.0)] {
+                for _ in 0..2000 {
+                    let b = pts[rng.random_range(0..pts.len())];
+                    let s = rng.random_range(0.0..4.0) * v;
+                    let q = b + nalgebra::Vector3::from_fn(|_, _| rng.random_range(-s..=s));
+                    assert_eq!(
+                        grid.knn_within(&q, k, radius),
+                        tree.knn_within(&q, k, radius),
+                        "cell {cell} k {k} r {radius}"
+                    );
+                }
+                // A grid point itself, at distance zero.
+                assert_eq!(grid.knn_within(&pts[7], k, radius), tree.knn_within(&pts[7], k, radius));
+            }
+            assert!(grid.knn_within(&Point3::new(1.0, 1.0, 1.0), 12, 3.0 * v).is_empty());
+            assert!(grid.knn_within(&Point3::new(3e38, -3e38, 0.0), 12, 1e30).len() <= 12);
+            assert!(grid.knn_within(&pts[0], 12, f32::NAN).is_empty());
+            assert!(grid.knn_within(&Point3::new(f32::NAN, 0.0, 0.0), 12, v).is_empty());
+        }
+        assert!(GridIndex::new(&[], v).knn_within(&Point3::origin(), 3, v).is_empty());
     }
 
     #[test]

@@ -7,6 +7,7 @@
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
+use super::grid_index::GridIndex;
 use super::kdtree::KdIndex;
 
 /// Per-point normals and surface variation `l0 / (l0 + l1 + l2)` (0 on a plane, 1/3 isotropic).
@@ -33,13 +34,36 @@ pub fn estimate_normals(
     params: NormalParams,
     viewpoint: Point3<f32>,
 ) -> Normals {
+    let neighbours = |p: &Point3<f32>| match params.radius {
+        Some(r) => index.knn_within(p, params.k, r),
+        None => index.knn(p, params.k),
+    };
+    normals_from(queries, support, neighbours, viewpoint)
+}
+
+/// [`estimate_normals`] of a cloud from its own points within `radius`, searched on a grid of
+/// cells of that radius: the same neighbours, ties aside, several times faster than the k-d
+/// tree for neighbourhoods of a few voxels (normals were a third of scene preparation).
+pub fn estimate_normals_within(
+    points: &[Point3<f32>],
+    k: usize,
+    radius: f32,
+    viewpoint: Point3<f32>,
+) -> Normals {
+    let grid = GridIndex::new(points, radius);
+    normals_from(points, points, |p| grid.knn_within(p, k, radius), viewpoint)
+}
+
+fn normals_from(
+    queries: &[Point3<f32>],
+    support: &[Point3<f32>],
+    neighbours: impl Fn(&Point3<f32>) -> Vec<super::kdtree::Neighbor> + Sync,
+    viewpoint: Point3<f32>,
+) -> Normals {
     let (normals, curvature): (Vec<_>, Vec<_>) = queries
         .par_iter()
         .map(|p| {
-            let nb = match params.radius {
-                Some(r) => index.knn_within(p, params.k, r),
-                None => index.knn(p, params.k),
-            };
+            let nb = neighbours(p);
             let to_view = (viewpoint - p).try_normalize(1e-12).unwrap_or(Vector3::z());
             if nb.len() < 3 {
                 return (to_view, 1.0 / 3.0);

@@ -310,7 +310,7 @@ impl Pipeline {
             .iter()
             .flat_map(|p| crate::geometry::transform::transform_points(p, &job.model.samples.points))
             .collect();
-        job.full.without(&crate::geometry::KdIndex::new(&pts), 2.0 * job.model.voxel as f32)
+        job.full.without(&pts, 2.0 * job.model.voxel as f32)
     }
 
     /// The hypotheses of a matching job, with the same fallback policy as [`Self::centers`].

@@ -87,12 +87,13 @@ pub fn remove_support_planes(
         // Drawn first, scored in parallel: the same hypotheses as drawing one at a time.
         let seeds: Vec<usize> =
             (0..params.iterations).map(|_| alive[rng.random_range(0..alive.len())]).collect();
+        // Scoring on every 4th point ranks hypotheses as well and is 4x cheaper.
+        let sample = Oriented::gather(points, normals, alive.iter().copied().step_by(4));
         let scored: Vec<(usize, Plane)> = seeds
             .par_iter()
             .map(|&i| {
                 let pl = Plane { normal: normals[i], offset: -normals[i].dot(&points[i].coords) };
-                // Scoring on every 4th point ranks hypotheses as well and is 4x cheaper.
-                (alive.iter().step_by(4).filter(|&&j| is_inlier(&pl, j)).count() * 4, pl)
+                (sample.inliers(&pl, params.distance, cos_tol) * 4, pl)
             })
             .collect();
         // The first of the best counts, as the sequential search kept it.
@@ -130,6 +131,43 @@ pub fn remove_support_planes(
         }
     }
     (keep, planes)
+}
+
+/// Oriented points one coordinate per array: scoring a hypothesis reads them in order, in
+/// lanes the compiler vectorises (the plane search was a fifth of scene preparation).
+struct Oriented {
+    p: [Vec<f32>; 3],
+    n: [Vec<f32>; 3],
+}
+
+impl Oriented {
+    fn gather(points: &[Point3<f32>], normals: &[Vector3<f32>], idx: impl Iterator<Item = usize>) -> Self {
+        let mut o = Oriented { p: Default::default(), n: Default::default() };
+        for i in idx {
+            for k in 0..3 {
+                o.p[k].push(points[i][k]);
+                o.n[k].push(normals[i][k]);
+            }
+        }
+        o
+    }
+
+    /// How many points lie within `distance` of `pl` with a normal within the angle of
+    /// `cos_tol` of its own: the test of `remove_support_planes`, in the same arithmetic.
+    fn inliers(&self, pl: &Plane, distance: f32, cos_tol: f32) -> usize {
+        let [a, b, c] = [pl.normal.x, pl.normal.y, pl.normal.z];
+        let [px, py, pz] = [&self.p[0], &self.p[1], &self.p[2]];
+        let [nx, ny, nz] = [&self.n[0], &self.n[1], &self.n[2]];
+        let n = px.len();
+        let (py, pz, nx, ny, nz) = (&py[..n], &pz[..n], &nx[..n], &ny[..n], &nz[..n]);
+        let mut count = 0u32;
+        for j in 0..n {
+            let d = a * px[j] + b * py[j] + c * pz[j] + pl.offset;
+            let cos = a * nx[j] + b * ny[j] + c * nz[j];
+            count += ((d.abs() < distance) & (cos.abs() > cos_tol)) as u32;
+        }
+        count as usize
+    }
 }
 
 /// The plane with its normal toward the camera (the origin on the positive side).
@@ -208,6 +246,26 @@ fn large_patches(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_packed_inlier_count_is_the_plain_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut unit =
+            || Vector3::new(rng.random::<f32>() - 0.5, rng.random::<f32>() - 0.5, rng.random::<f32>() - 0.5);
+        let pts: Vec<Point3<f32>> = (0..5000).map(|_| Point3::from(unit() * 0.01)).collect();
+        let ns: Vec<Vector3<f32>> = (0..5000).map(|_| unit().normalize()).collect();
+        let packed = Oriented::gather(&pts, &ns, (0..pts.len()).step_by(3));
+        let cos_tol = 25f32.to_radians().cos();
+        for h in 0..50 {
+            let pl = Plane { normal: ns[h], offset: -ns[h].dot(&pts[h].coords) };
+            let plain = (0..pts.len())
+                .step_by(3)
+                .filter(|&i| pl.distance(&pts[i]).abs() < 0.001 && pl.normal.dot(&ns[i]).abs() > cos_tol)
+                .count();
+            assert!(plain > 0);
+            assert_eq!(packed.inliers(&pl, 0.001, cos_tol), plain);
+        }
+    }
 
     #[test]
     fn removes_a_floor_but_keeps_small_coplanar_faces() {

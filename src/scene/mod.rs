@@ -18,7 +18,8 @@ use self::range_image::{RangeImage, estimate_pitch};
 use crate::cloud::PointCloud;
 use crate::deadline::Deadline;
 use crate::geometry::KdIndex;
-use crate::geometry::normals::{NormalParams, estimate_normals};
+use crate::geometry::grid_index::GridIndex;
+use crate::geometry::normals::estimate_normals_within;
 use crate::geometry::voxel::{voxel_downsample, voxel_grid_indexed};
 use crate::model::PreparedModel;
 
@@ -66,12 +67,13 @@ pub struct SceneData {
 
 impl SceneData {
     /// The scene without the points lying within `radius` of `explained` (posed samples of
-    /// instances already found), for another round of focusing on what is left.
-    pub fn without(&self, explained: &KdIndex, radius: f32) -> SceneData {
+    /// instances already found), for another round of focusing on what is left. The samples
+    /// are sorted into cells of `radius`, where each point's question (anything that near?)
+    /// reads a few cells.
+    pub fn without(&self, explained: &[Point3<f32>], radius: f32) -> SceneData {
+        let grid = GridIndex::new(explained, radius);
         let keep = |c: &OrientedCloud| -> Vec<usize> {
-            (0..c.len())
-                .filter(|&i| explained.nearest(&c.points[i]).is_none_or(|n| n.distance > radius))
-                .collect()
+            (0..c.len()).filter(|&i| grid.nearest_within(&c.points[i], radius).is_none()).collect()
         };
         SceneData {
             num_input_points: self.num_input_points,
@@ -268,15 +270,7 @@ fn at_model_scale(
         return Err(SceneError::TooFewPoints { got: grid.points.len(), min: MIN_POINTS });
     }
     deadline.check()?;
-    let index = KdIndex::new(&grid.points);
-    let normals = estimate_normals(
-        &grid.points,
-        &grid.points,
-        &index,
-        NormalParams { k: 12, radius: Some(3.0 * voxel) },
-        Point3::origin(),
-    )
-    .normals;
+    let normals = estimate_normals_within(&grid.points, 12, 3.0 * voxel, Point3::origin()).normals;
     deadline.check()?;
     let (keep, planes) = if remove_planes {
         remove_support_planes(&grid.points, &normals, &PlaneRemoval::for_model(voxel, model.diameter as f32))

@@ -7,6 +7,7 @@
 //! the intrinsics.
 
 use nalgebra::Point3;
+use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 
 use crate::geometry::KdIndex;
@@ -142,8 +143,6 @@ pub fn estimate_pitch(points: &[Point3<f32>], min_spacing: f32) -> PitchEstimate
     // The first of the returns within the floor of point `i` is `i` itself.
     let represents = |i: usize| index.within(&proj[i], floor(i)).into_iter().all(|k| k >= i);
     let step = (proj.len() / 2000).max(1);
-    let (mut sampled, mut repeated) = (0usize, 0usize);
-    let mut d: Vec<f32> = Vec::new();
     // The distance from `i` to the nearest return beyond its floor that is a first return.
     let neighbour = |i: usize| {
         index
@@ -152,31 +151,25 @@ pub fn estimate_pitch(points: &[Point3<f32>], min_spacing: f32) -> PitchEstimate
             .find(|n| n.distance > floor(i) && represents(n.index))
             .map(|n| n.distance)
     };
-    for i in (0..proj.len()).step_by(step) {
-        sampled += 1;
+    // Per sampled return: whether it repeats an earlier one, and its distance to the next
+    // return. Independent queries, in parallel (the median below does not depend on order).
+    let per_sample = |i: usize| -> (bool, Option<f32>) {
         // The common case, every return of a real scan: the nearest other return is beyond
         // the floor (so `i` repeats nothing) and is a first return itself.
         let nearest = index.knn(&proj[i], 2).into_iter().find(|n| n.index != i);
         match nearest {
             Some(n) if n.distance > floor(i) => {
-                if represents(n.index) {
-                    d.push(n.distance);
-                } else if let Some(x) = neighbour(i) {
-                    d.push(x);
-                }
+                (false, if represents(n.index) { Some(n.distance) } else { neighbour(i) })
             }
-            Some(_) => {
-                repeated += 1;
-                // A copy: its first return is sampled (or not) in its own right.
-                if represents(i)
-                    && let Some(x) = neighbour(i)
-                {
-                    d.push(x);
-                }
-            }
-            None => {}
+            // A copy: its first return is sampled (or not) in its own right.
+            Some(_) => (true, if represents(i) { neighbour(i) } else { None }),
+            None => (false, None),
         }
-    }
+    };
+    let samples: Vec<(bool, Option<f32>)> =
+        (0..proj.len()).into_par_iter().step_by(step).map(per_sample).collect();
+    let (sampled, repeated) = (samples.len(), samples.iter().filter(|s| s.0).count());
+    let mut d: Vec<f32> = samples.into_iter().filter_map(|s| s.1).collect();
     if d.is_empty() {
         return fallback;
     }
