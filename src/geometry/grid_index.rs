@@ -174,7 +174,7 @@ impl GridIndex {
     /// points aside). Reads every cell the ball touches, so it suits a radius of about a cell:
     /// the normals' neighbourhoods of a voxel-level scan, with cells of that radius.
     pub fn knn_within(&self, q: &Point3<f32>, k: usize, radius: f32) -> Vec<Neighbor> {
-        let mut found: Vec<(f32, u32)> = Vec::with_capacity(4 * k);
+        let mut found: Vec<(f32, u32)> = Vec::with_capacity(4 * k.min(64));
         if self.points.is_empty()
             || k == 0
             || radius.is_nan()

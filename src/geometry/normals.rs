@@ -42,8 +42,9 @@ pub fn estimate_normals(
 }
 
 /// [`estimate_normals`] of a cloud from its own points within `radius`, searched on a grid of
-/// cells of that radius: the same neighbours, ties aside, several times faster than the k-d
-/// tree for neighbourhoods of a few voxels (normals were a third of scene preparation).
+/// cells of that radius: the same neighbours, ties aside, with no tree to build and about a
+/// fifth less search time for neighbourhoods of a few voxels (BENCHMARKS 26; normals were a
+/// third of scene preparation).
 pub fn estimate_normals_within(
     points: &[Point3<f32>],
     k: usize,
