@@ -203,9 +203,7 @@ impl GridIndex {
                 let row = (z * self.dims[1] + y) * self.dims[0];
                 let slots = self.start[row + x0] as usize..self.start[row + x1 + 1] as usize;
                 for slot in slots {
-                    let p = &self.points[slot];
-                    let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
-                    let d2 = 0.0 + dx * dx + dy * dy + dz * dz;
+                    let d2 = squared_distance(&self.points[slot], q);
                     if d2 <= r2 {
                         found.push((d2, self.ids[slot]));
                     }
@@ -222,13 +220,12 @@ impl GridIndex {
         found.into_iter().map(|(d2, id)| Neighbor { index: id as usize, distance: d2.sqrt() }).collect()
     }
 
-    /// Updates `best` with the points in `slots` (in cell order) nearer to `q`, the squared
-    /// distance summed as kiddo sums it; the first of equal ones is kept.
+    /// Updates `best` with the points in `slots` (in cell order) nearer to `q`; the first of
+    /// equal ones is kept.
     #[inline]
     fn closest_of(&self, slots: std::ops::Range<usize>, q: &Point3<f32>, best: &mut Best) {
         for (slot, p) in self.points[slots.clone()].iter().enumerate() {
-            let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
-            let d2 = 0.0 + dx * dx + dy * dy + dz * dz;
+            let d2 = squared_distance(p, q);
             if d2 < best.d2 {
                 *best = Best { d2, slot: slots.start + slot };
             }
@@ -240,6 +237,13 @@ impl GridIndex {
         (best.slot != usize::MAX && distance <= max_distance)
             .then(|| Neighbor { index: self.ids[best.slot] as usize, distance })
     }
+}
+
+/// The squared distance summed as kiddo sums it, so that both indexes rank points alike.
+#[inline]
+fn squared_distance(p: &[f32; 3], q: &Point3<f32>) -> f32 {
+    let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
+    0.0 + dx * dx + dy * dy + dz * dz
 }
 
 /// The nearest point seen so far: squared distance and slot in cell order.
