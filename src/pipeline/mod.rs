@@ -329,10 +329,11 @@ impl Pipeline {
         }
     }
 
-    /// The matching work of one proposal: hypotheses from the matcher, each refined by ICP and
-    /// checked against the scan; the few that the scan supports best are also checked against
-    /// the scene around them, and the most probably right one (one proposal holds one
-    /// instance) is kept if it reaches the minimum confidence.
+    /// The matching work of one proposal: hypotheses from the matcher, each refined by ICP
+    /// (unless the scan cannot support it after the coarse stage) and checked against the scan;
+    /// the few that the scan supports best are also checked against the scene around them, and
+    /// the most probably right one (one proposal holds one instance) is kept if it reaches the
+    /// minimum confidence.
     pub fn match_job(&self, job: &MatchJob) -> Result<MatchOutcome, PipelineError> {
         let t = Instant::now();
         let (scene, model) = (&*job.scene, &*job.model);
@@ -348,7 +349,12 @@ impl Pipeline {
         let mut checked = Vec::with_capacity(hyps.len());
         for h in &hyps {
             job.deadline.check()?;
-            let refined = refine(samples, normals, model.center, model.radius, &target, h.pose, voxel);
+            let (center, radius, range) = (model.center, model.radius, &scene.range);
+            let Some(refined) =
+                refine(samples, normals, center, radius, &target, h.pose, voxel, range, &vparams)
+            else {
+                continue; // the scan cannot support it
+            };
             let (support, cells) = verify(samples, normals, &refined.pose, &scene.range, &vparams);
             checked.push((Evidence::scan_only(support, &vparams), refined.pose, cells));
         }

@@ -148,7 +148,10 @@ mod tests {
             turns: &turns,
         };
         let found_at = |start: Pose| {
-            let pose = refine(&samples, &normals, Point3::origin(), 0.04, &target, start, voxel).pose;
+            let pose =
+                refine(&samples, &normals, Point3::origin(), 0.04, &target, start, voxel, &range, &params)
+                    .expect("the scan supports it")
+                    .pose;
             (pose, verify(&samples, &normals, &pose, &range, &params).0)
         };
         // Found turned by 90 degrees about the axis: ICP keeps it there, a turn undoes it.

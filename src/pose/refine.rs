@@ -8,6 +8,8 @@ use nalgebra::{Point3, Vector3};
 use crate::geometry::Pose;
 use crate::geometry::icp::{CroppedTarget, IcpParams, IcpResult, IcpTarget, icp_point_to_plane};
 use crate::geometry::transform::{rotate_vectors, transform_points};
+use crate::pose::verify::{VerifyParams, quick_consistency};
+use crate::scene::range_image::RangeImage;
 
 /// Camera-facing samples of the model at `pose` (camera at the origin), evenly thinned to at
 /// most `max` points: a few hundred well-spread points pin a rigid pose as well as thousands.
@@ -27,6 +29,13 @@ pub fn facing_samples(
 /// Coarse-to-fine ICP: a wide capture range first, then a tight one; the visible set is chosen
 /// again between the two because the first stage can turn the model noticeably. `center` and
 /// `radius` bound the samples (the model's own), so the scene around the part is known.
+///
+/// `None` for a pose whose samples the scan does not support after the coarse stage: below
+/// [`HOPELESS_CONSISTENCY`] ([`quick_consistency`]) no fine stage has lifted a pose to a
+/// confidence of 0.3 (none of 34 000 hypotheses on dev, the hard sets and the fit sets; the
+/// lowest such pose had 0.16 after its coarse stage). A sixth of the hypotheses of a dev scene
+/// stop there, on the wrong part or nowhere (BENCHMARKS 27).
+#[allow(clippy::too_many_arguments)]
 pub fn refine(
     samples: &[Point3<f32>],
     normals: &[Vector3<f32>],
@@ -35,11 +44,21 @@ pub fn refine(
     target: &IcpTarget<'_>,
     init: Pose,
     voxel: f32,
-) -> IcpResult {
+    scan: &RangeImage,
+    params: &VerifyParams,
+) -> Option<IcpResult> {
     let local = around(target, init * center, radius, voxel);
     let first = stage(Stage::Coarse, samples, normals, &local, init, voxel);
-    stage(Stage::Fine, samples, normals, &local, first.pose, voxel)
+    let quick = quick_consistency(samples, normals, &first.pose, scan, params, QUICK_SAMPLES);
+    (quick >= HOPELESS_CONSISTENCY).then(|| stage(Stage::Fine, samples, normals, &local, first.pose, voxel))
 }
+
+/// Below this share of its observable samples supported after the coarse stage, a pose is not
+/// refined further (see [`refine`]).
+pub const HOPELESS_CONSISTENCY: f64 = 0.1;
+
+/// Samples of the quick test: enough to tell a tenth from a third.
+const QUICK_SAMPLES: usize = 200;
 
 /// The scene around a part at `at`: every point a sample can reach from there, with room for
 /// the part to move by a quarter of its size before queries go to the whole scene.
@@ -83,4 +102,56 @@ pub fn stage(
         IcpParams { max_iterations: iterations, max_distance: reach * voxel, ..IcpParams::for_voxel(voxel) };
     let src = facing_samples(samples, normals, &init, max);
     icp_point_to_plane(&src, local, init, &params)
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Rotation3, Translation3};
+
+    use super::*;
+    use crate::geometry::KdIndex;
+    use crate::geometry::near_symmetry::tests::{cylinder, cylinder_at};
+    use crate::geometry::transform::{rotation_error_deg, translation_error};
+
+    #[test]
+    fn only_a_pose_the_scan_supports_is_refined_to_the_end() {
+        let voxel = 0.001f32;
+        let (samples, normals) = cylinder(true);
+        let truth = Pose::from_parts(
+            Translation3::new(0.0, 0.01, 0.3),
+            Rotation3::from_axis_angle(&Vector3::x_axis(), 2.4).into(),
+        );
+        let (dense, dense_normals) = cylinder_at(true, 0.0004);
+        let (pts, ns) = (transform_points(&truth, &dense), rotate_vectors(&truth, &dense_normals));
+        let seen: Vec<usize> = (0..pts.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0).collect();
+        let scan: Vec<Point3<f32>> = seen.iter().map(|&i| pts[i]).collect();
+        let scan_normals: Vec<Vector3<f32>> = seen.iter().map(|&i| ns[i]).collect();
+        let index = KdIndex::new(&scan);
+        let target = IcpTarget { points: &scan, normals: &scan_normals, index: &index };
+        let range = RangeImage::from_points(&scan, 1e-5, |_| false);
+        let params = VerifyParams::for_voxel(voxel);
+        let run = |init: Pose| {
+            let r = refine(&samples, &normals, Point3::origin(), 0.04, &target, init, voxel, &range, &params);
+            // Both stages run without the test.
+            let local = around(&target, init * Point3::origin(), 0.04, voxel);
+            let first = stage(Stage::Coarse, &samples, &normals, &local, init, voxel);
+            (r, stage(Stage::Fine, &samples, &normals, &local, first.pose, voxel))
+        };
+        // Two millimetres and two degrees off: refined to the end, onto the part.
+        let turn = Pose::from_parts(
+            Translation3::identity(),
+            Rotation3::from_axis_angle(&Vector3::y_axis(), 0.035).into(),
+        );
+        let near = Translation3::new(0.002, -0.001, 0.001) * truth * turn;
+        let (checked, plain) = run(near);
+        let checked = checked.expect("a supported pose is refined");
+        assert_eq!(checked, plain);
+        assert!(
+            rotation_error_deg(&checked.pose, &truth) < 1.0
+                && translation_error(&checked.pose, &truth) < 5e-4
+        );
+        // A part's width beside the scan: nothing there supports it, so no fine stage.
+        let (checked, _) = run(Translation3::new(0.08, 0.0, 0.0) * truth);
+        assert!(checked.is_none());
+    }
 }

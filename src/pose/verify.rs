@@ -155,6 +155,43 @@ pub fn verify(
     (s, cells)
 }
 
+/// [`Support::consistency`] estimated on at most `max` evenly strided samples, without the
+/// self-occlusion and outline tests: a hidden sample of a right pose sees the part's own front
+/// in the scan and counts as occluded (neutral) anyway. A few microseconds where [`verify`]
+/// takes a fifth of a millisecond: cheap enough to ask of every hypothesis after its coarse
+/// alignment, to tell the hopeless ones before the expensive fine stage.
+pub fn quick_consistency(
+    samples: &[Point3<f32>],
+    normals: &[Vector3<f32>],
+    pose: &Pose,
+    scan: &RangeImage,
+    params: &VerifyParams,
+    max: usize,
+) -> f64 {
+    let stride = samples.len().div_ceil(max.max(1)).max(1);
+    let (mut supported, mut seen) = (0usize, 0usize);
+    for (p, n) in samples.iter().zip(normals).step_by(stride) {
+        let p = (pose * p.cast::<f64>()).cast::<f32>();
+        let n = (pose.rotation * n.cast::<f64>()).cast::<f32>();
+        if n.dot(&p.coords) >= 0.0 || p.z <= 0.0 {
+            continue;
+        }
+        match scan.return_at(&p) {
+            None => seen += 1,
+            Some(r) => {
+                let d = r.depth - p.z;
+                if d.abs() <= params.tolerance {
+                    seen += 1;
+                    supported += usize::from(!r.background);
+                } else if d > 0.0 {
+                    seen += 1; // seen through
+                }
+            }
+        }
+    }
+    if seen == 0 { 0.0 } else { supported as f64 / seen as f64 }
+}
+
 /// sqrt(smallest / largest eigenvalue) of the points' covariance (0 for coplanar points).
 fn relief(points: &[Point3<f32>]) -> f64 {
     let (ev, _) = smallest_eigen(&covariance(points));
@@ -198,7 +235,44 @@ pub fn confidence(s: &Support, params: &VerifyParams) -> f64 {
 
 #[cfg(test)]
 mod tests {
+    use nalgebra::{Rotation3, Translation3};
+
     use super::*;
+    use crate::geometry::near_symmetry::tests::{cylinder, cylinder_at};
+
+    /// A cylinder tilted in front of the camera, and the scan of its camera-facing side.
+    fn scanned_cylinder() -> (Vec<Point3<f32>>, Vec<Vector3<f32>>, Pose, RangeImage) {
+        let (samples, normals) = cylinder(false);
+        let truth = Pose::from_parts(
+            Translation3::new(0.01, -0.02, 0.35),
+            Rotation3::from_axis_angle(&Vector3::x_axis(), 2.2).into(),
+        );
+        let (dense, dense_normals) = cylinder_at(false, 0.0004);
+        let (pts, ns) = (transform_points(&truth, &dense), rotate_vectors(&truth, &dense_normals));
+        let seen: Vec<Point3<f32>> =
+            (0..pts.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0).map(|i| pts[i]).collect();
+        (samples, normals, truth, RangeImage::from_points(&seen, 1e-5, |_| false))
+    }
+
+    #[test]
+    fn the_quick_consistency_agrees_with_the_full_test() {
+        let (samples, normals, truth, range) = scanned_cylinder();
+        let params = VerifyParams::for_voxel(0.001);
+        let moved = |x: f64, z: f64| Translation3::new(x, 0.0, z) * truth;
+        // Right; a few tolerances too near the camera (seen through: violating); half a
+        // diameter aside (partly over nothing); beside the part (only rays without a return).
+        for (pose, lo, hi) in [
+            (truth, 0.9, 1.0),
+            (moved(0.0, -0.008), 0.0, 0.1),
+            (moved(0.03, 0.0), 0.2, 0.8),
+            (moved(0.2, 0.0), 0.0, 0.0),
+        ] {
+            let quick = quick_consistency(&samples, &normals, &pose, &range, &params, 200);
+            let full = verify(&samples, &normals, &pose, &range, &params).0.consistency();
+            assert!((lo..=hi).contains(&quick), "quick {quick} not in {lo}..={hi}");
+            assert!((quick - full).abs() < 0.1, "quick {quick}, full {full}");
+        }
+    }
 
     #[test]
     fn relief_is_zero_for_a_flat_patch_and_large_for_a_solid_corner() {
