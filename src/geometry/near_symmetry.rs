@@ -197,6 +197,15 @@ pub(crate) mod tests {
         cylinder_at(bump, 0.001)
     }
 
+    /// A scan of the cylinder at `pose`: the camera-facing side of a denser sampling, with
+    /// its normals (the part is convex but for the bump, so facing is seen).
+    pub(crate) fn scan_of(bump: bool, pose: &Pose) -> (Vec<Point3<f32>>, Vec<Vector3<f32>>) {
+        use crate::geometry::transform::{rotate_vectors, transform_points};
+        let (dense, dense_normals) = cylinder_at(bump, 0.0004);
+        let (pts, ns) = (transform_points(pose, &dense), rotate_vectors(pose, &dense_normals));
+        (0..pts.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0).map(|i| (pts[i], ns[i])).unzip()
+    }
+
     /// [`cylinder`] sampled every `v` metres.
     pub(crate) fn cylinder_at(bump: bool, v: f32) -> (Vec<Point3<f32>>, Vec<Vector3<f32>>) {
         let (r, h) = (0.03f32, 0.03f32);

@@ -102,7 +102,7 @@ mod tests {
 
     use super::*;
     use crate::geometry::KdIndex;
-    use crate::geometry::near_symmetry::tests::{cylinder, cylinder_at};
+    use crate::geometry::near_symmetry::tests::{cylinder, scan_of};
     use crate::geometry::near_symmetry::{about, near_symmetries};
 
     #[test]
@@ -115,7 +115,7 @@ mod tests {
 
     #[test]
     fn a_turned_pose_of_a_nearly_round_part_is_turned_back() {
-        use crate::geometry::transform::{rotate_vectors, rotation_error_deg, transform_points};
+        use crate::geometry::transform::rotation_error_deg;
         use crate::pose::refine::refine;
         let voxel = 0.001f32;
         let (samples, normals) = cylinder(true);
@@ -128,13 +128,7 @@ mod tests {
                 * Rotation3::from_axis_angle(&Vector3::z_axis(), -100f64.to_radians()))
             .into(),
         );
-        // The scan: the camera-facing side of a denser sampling (the part is convex but for
-        // the bump, so facing is seen).
-        let (dense, dense_normals) = cylinder_at(true, 0.0004);
-        let (pts, ns) = (transform_points(&truth, &dense), rotate_vectors(&truth, &dense_normals));
-        let seen: Vec<usize> = (0..pts.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0).collect();
-        let scan_points: Vec<Point3<f32>> = seen.iter().map(|&i| pts[i]).collect();
-        let scan_normals: Vec<Vector3<f32>> = seen.iter().map(|&i| ns[i]).collect();
+        let (scan_points, scan_normals) = scan_of(true, &truth);
         let index = KdIndex::new(&scan_points);
         let target = IcpTarget { points: &scan_points, normals: &scan_normals, index: &index };
         let range = RangeImage::from_points(&scan_points, 1e-5, |_| false);

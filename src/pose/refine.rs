@@ -110,7 +110,7 @@ mod tests {
 
     use super::*;
     use crate::geometry::KdIndex;
-    use crate::geometry::near_symmetry::tests::{cylinder, cylinder_at};
+    use crate::geometry::near_symmetry::tests::{cylinder, scan_of};
     use crate::geometry::transform::{rotation_error_deg, translation_error};
 
     #[test]
@@ -121,11 +121,7 @@ mod tests {
             Translation3::new(0.0, 0.01, 0.3),
             Rotation3::from_axis_angle(&Vector3::x_axis(), 2.4).into(),
         );
-        let (dense, dense_normals) = cylinder_at(true, 0.0004);
-        let (pts, ns) = (transform_points(&truth, &dense), rotate_vectors(&truth, &dense_normals));
-        let seen: Vec<usize> = (0..pts.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0).collect();
-        let scan: Vec<Point3<f32>> = seen.iter().map(|&i| pts[i]).collect();
-        let scan_normals: Vec<Vector3<f32>> = seen.iter().map(|&i| ns[i]).collect();
+        let (scan, scan_normals) = scan_of(true, &truth);
         let index = KdIndex::new(&scan);
         let target = IcpTarget { points: &scan, normals: &scan_normals, index: &index };
         let range = RangeImage::from_points(&scan, 1e-5, |_| false);

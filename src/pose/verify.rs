@@ -121,26 +121,18 @@ pub fn verify(
             continue; // hidden by the model itself
         }
         s.visible += 1;
-        match scan.return_at(p) {
-            None => s.unknown += 1,
-            Some(r) => {
-                let d = r.depth - p.z;
-                if d.abs() <= params.tolerance && r.background {
-                    // The floor or a wall is where the part's surface would be: not a part.
-                    s.unknown += 1;
-                } else if d.abs() <= params.tolerance {
-                    s.supported += 1;
-                    residual += (d.abs() / params.tolerance) as f64;
-                    supported_pts.push(*p);
-                    if let Some(c) = scan.cell(p) {
-                        cells.push(c);
-                    }
-                } else if d > 0.0 {
-                    s.violating += 1;
-                } else {
-                    s.occluded += 1;
+        match along_ray(scan, p, params.tolerance) {
+            Ray::Unknown => s.unknown += 1,
+            Ray::Supported(d) => {
+                s.supported += 1;
+                residual += (d / params.tolerance) as f64;
+                supported_pts.push(*p);
+                if let Some(c) = scan.cell(p) {
+                    cells.push(c);
                 }
             }
+            Ray::Violating => s.violating += 1,
+            Ray::Occluded => s.occluded += 1,
         }
     }
     probe_outline(&nearest, coarse, scan, params.tolerance, &mut s);
@@ -153,6 +145,32 @@ pub fn verify(
         s.relief = relief(&supported_pts);
     }
     (s, cells)
+}
+
+/// What the scan shows along the ray of a model sample at `p`.
+enum Ray {
+    /// A part's surface within the tolerance of the sample's depth (the depth difference).
+    Supported(f32),
+    /// The scan saw a surface behind the sample: this space is empty.
+    Violating,
+    /// Something in front of the sample hides it.
+    Occluded,
+    /// No return, or only a background (support plane) return at the sample's depth: the floor
+    /// or a wall is where the part's surface would be, so not a part.
+    Unknown,
+}
+
+#[inline]
+fn along_ray(scan: &RangeImage, p: &Point3<f32>, tolerance: f32) -> Ray {
+    let Some(r) = scan.return_at(p) else { return Ray::Unknown };
+    let d = r.depth - p.z;
+    if d.abs() <= tolerance {
+        if r.background { Ray::Unknown } else { Ray::Supported(d.abs()) }
+    } else if d > 0.0 {
+        Ray::Violating
+    } else {
+        Ray::Occluded
+    }
 }
 
 /// [`Support::consistency`] estimated on at most `max` evenly strided samples, without the
@@ -176,17 +194,10 @@ pub fn quick_consistency(
         if n.dot(&p.coords) >= 0.0 || p.z <= 0.0 {
             continue;
         }
-        match scan.return_at(&p) {
-            None => seen += 1,
-            Some(r) => {
-                let d = r.depth - p.z;
-                if d.abs() <= params.tolerance {
-                    seen += 1;
-                    supported += usize::from(!r.background);
-                } else if d > 0.0 {
-                    seen += 1; // seen through
-                }
-            }
+        match along_ray(scan, &p, params.tolerance) {
+            Ray::Supported(_) => (supported, seen) = (supported + 1, seen + 1),
+            Ray::Violating | Ray::Unknown => seen += 1,
+            Ray::Occluded => {}
         }
     }
     if seen == 0 { 0.0 } else { supported as f64 / seen as f64 }
@@ -238,7 +249,7 @@ mod tests {
     use nalgebra::{Rotation3, Translation3};
 
     use super::*;
-    use crate::geometry::near_symmetry::tests::{cylinder, cylinder_at};
+    use crate::geometry::near_symmetry::tests::{cylinder, scan_of};
 
     /// A cylinder tilted in front of the camera, and the scan of its camera-facing side.
     fn scanned_cylinder() -> (Vec<Point3<f32>>, Vec<Vector3<f32>>, Pose, RangeImage) {
@@ -247,10 +258,7 @@ mod tests {
             Translation3::new(0.01, -0.02, 0.35),
             Rotation3::from_axis_angle(&Vector3::x_axis(), 2.2).into(),
         );
-        let (dense, dense_normals) = cylinder_at(false, 0.0004);
-        let (pts, ns) = (transform_points(&truth, &dense), rotate_vectors(&truth, &dense_normals));
-        let seen: Vec<Point3<f32>> =
-            (0..pts.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0).map(|i| pts[i]).collect();
+        let (seen, _) = scan_of(false, &truth);
         (samples, normals, truth, RangeImage::from_points(&seen, 1e-5, |_| false))
     }
 
