@@ -10,6 +10,7 @@ use rayon::prelude::*;
 
 use super::ppf::{PairEntry, PairKeyer, PpfTable, alpha_of, local_frame, vote_pose};
 use crate::deadline::{Deadline, Expired};
+use crate::geometry::kdtree::squared_distance;
 use crate::geometry::{KdIndex, Pose};
 
 /// Scene side of a vote: oriented points and an index over them.
@@ -70,8 +71,8 @@ pub fn vote(
     let votes: Vec<RefVote> = refs
         .par_iter()
         .map_init(
-            || Accumulator::new(cells),
-            |acc, &r| {
+            || (Accumulator::new(cells), Vec::new()),
+            |(acc, partners), &r| {
                 // One clock read per reference: a vote of thousands of references stops within
                 // one reference's work of its deadline.
                 if deadline.expired() {
@@ -81,14 +82,10 @@ pub fn vote(
                 let nr = &scene.normals[r];
                 let frame = local_frame(sr, nr);
                 let mut touched_any = false;
-                let mut partners = scene.index.within(sr, model.diameter);
-                if partners.len() > params.max_partners {
-                    // Stride over index order so the subset is spread evenly and deterministic.
-                    partners.sort_unstable();
-                    let stride = partners.len().div_ceil(params.max_partners);
-                    partners = partners.into_iter().step_by(stride).collect();
-                }
-                for j in partners {
+                partners_of(scene, sr, model.diameter, partners);
+                // Over index order, so the subset is spread evenly and deterministic.
+                let stride = partners.len().div_ceil(params.max_partners.max(1)).max(1);
+                for &j in partners.iter().step_by(stride) {
                     if j == r {
                         continue;
                     }
@@ -119,6 +116,32 @@ pub fn vote(
         .collect();
     deadline.check()?;
     Ok(votes)
+}
+
+/// Scenes up to this many points are scanned for a reference's partners instead of queried:
+/// a proposal's crop (a few hundred points) lies mostly within one diameter of each of its
+/// references, so the tree would visit nearly every point anyway, and a scan yields them in
+/// index order without a sort.
+const SCAN_PARTNERS_UP_TO: usize = 4096;
+
+/// The scene points within `radius` of `q` (inclusive, as the tree's radius query), in index
+/// order, into `out`.
+fn partners_of(scene: &VoteScene<'_>, q: &Point3<f32>, radius: f32, out: &mut Vec<usize>) {
+    out.clear();
+    if scene.points.len() <= SCAN_PARTNERS_UP_TO {
+        let r2 = radius * radius;
+        out.extend(
+            scene
+                .points
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| squared_distance(&[p.x, p.y, p.z], q) <= r2)
+                .map(|(j, _)| j),
+        );
+    } else {
+        out.extend(scene.index.within(q, radius));
+        out.sort_unstable();
+    }
 }
 
 /// One reference point's (model point, alpha) vote counts. A reference touches a few thousand
@@ -195,7 +218,7 @@ fn top_cells(cells: impl Iterator<Item = (usize, u32)>, k: usize) -> Vec<(usize,
 #[cfg(test)]
 mod tests {
     use nalgebra::Translation3;
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     use super::*;
@@ -246,6 +269,30 @@ mod tests {
             .filter(|v| rotation_error_deg(&v.pose, &gt) < 12.0 && translation_error(&v.pose, &gt) < 0.008)
             .count();
         assert!(good * 10 >= votes.len() * 7, "{good} of {}", votes.len());
+    }
+
+    /// The scan picks exactly the tree's points (boundary included), and both paths list them
+    /// in index order.
+    #[test]
+    fn partners_are_the_trees_points_in_index_order() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for n in [300, SCAN_PARTNERS_UP_TO + 500] {
+            let mut pts: Vec<Point3<f32>> = (0..n)
+                .map(|_| Point3::new(rng.random::<f32>(), rng.random::<f32>(), rng.random::<f32>()))
+                .collect();
+            let q = pts[7];
+            // A point exactly one radius away (on a coordinate axis, so the sum is exact).
+            pts[3] = q + Vector3::new(0.25, 0.0, 0.0);
+            let index = KdIndex::new(&pts);
+            let normals = vec![Vector3::z(); n];
+            let scene = VoteScene { points: &pts, normals: &normals, index: &index };
+            let mut got = Vec::new();
+            partners_of(&scene, &q, 0.25, &mut got);
+            let mut want = index.within(&q, 0.25);
+            want.sort_unstable();
+            assert_eq!(got, want, "{n} points");
+            assert!(got.contains(&3) && got.contains(&7));
+        }
     }
 
     #[test]

@@ -10,7 +10,7 @@
 
 use nalgebra::Point3;
 
-use super::kdtree::Neighbor;
+use super::kdtree::{Neighbor, squared_distance};
 
 /// Most cells a grid allocates; a sparser cloud gets coarser cells instead.
 const MAX_CELLS: usize = 1 << 21;
@@ -237,13 +237,6 @@ impl GridIndex {
         (best.slot != usize::MAX && distance <= max_distance)
             .then(|| Neighbor { index: self.ids[best.slot] as usize, distance })
     }
-}
-
-/// The squared distance summed as kiddo sums it, so that both indexes rank points alike.
-#[inline]
-fn squared_distance(p: &[f32; 3], q: &Point3<f32>) -> f32 {
-    let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
-    0.0 + dx * dx + dy * dy + dz * dz
 }
 
 /// The nearest point seen so far: squared distance and slot in cell order.

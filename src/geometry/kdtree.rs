@@ -15,6 +15,14 @@ pub struct Neighbor {
     pub distance: f32,
 }
 
+/// The squared distance summed as kiddo sums it, so that a scan without the tree (and the
+/// grid index) selects exactly the points the tree's radius queries select.
+#[inline]
+pub fn squared_distance(p: &[f32; 3], q: &Point3<f32>) -> f32 {
+    let (dx, dy, dz) = (p[0] - q.x, p[1] - q.y, p[2] - q.z);
+    0.0 + dx * dx + dy * dy + dz * dz
+}
+
 /// Spatial index over a point slice. Indices returned refer to that slice.
 pub struct KdIndex {
     tree: Option<ImmutableKdTree<f32, 3>>,
