@@ -280,9 +280,10 @@ mod tests {
             let mut pts: Vec<Point3<f32>> = (0..n)
                 .map(|_| Point3::new(rng.random::<f32>(), rng.random::<f32>(), rng.random::<f32>()))
                 .collect();
-            let q = pts[7];
-            // A point exactly one radius away (on a coordinate axis, so the sum is exact).
-            pts[3] = q + Vector3::new(0.25, 0.0, 0.0);
+            // A query and a point exactly one radius from it (binary fractions: no rounding).
+            let q = Point3::new(0.5, 0.5, 0.5);
+            pts[7] = q;
+            pts[3] = Point3::new(0.75, 0.5, 0.5);
             let index = KdIndex::new(&pts);
             let normals = vec![Vector3::z(); n];
             let scene = VoteScene { points: &pts, normals: &normals, index: &index };
