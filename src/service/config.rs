@@ -32,7 +32,8 @@ pub struct ServeConfig {
     /// was lost: the bound on how late another replica's upload or delete is seen here.
     #[arg(long, env = "FOCUSREG_STORE_POLL_MS", default_value_t = 1000)]
     pub store_poll_ms: u64,
-    /// Worker threads running the pipeline stages (default: the number of cores).
+    /// Worker threads running the pipeline stages (default: the number of cores). Each runs
+    /// one job at a time on one core, its parallel loops included.
     #[arg(long, env = "FOCUSREG_WORKERS")]
     pub workers: Option<usize>,
     /// Folder of the shipped networks (`focus/` inside it); default: `models/` here, beside

@@ -4,7 +4,11 @@
 //! It is a plain executor, not a batcher: the pipeline's items (a scene's preparation, one
 //! focusing round, one proposal's matching) share no arithmetic, so putting several in one
 //! call buys nothing on a CPU (BENCHMARKS.md section 5.2 measured at most ~1.2x and explained
-//! why). Parallelism comes from running many items at once, one per worker.
+//! why). Parallelism comes from running many items at once, one per worker: each worker is a
+//! rayon pool of its own single thread, so a job's parallel loops run on the worker itself. A
+//! worker that handed its loops to a shared pool sat waiting for their last piece while the
+//! other core idled; with its own pool the closed loop reached 99 % of the CPU ceiling instead
+//! of 86-88 %, at a sixth less CPU per request (BENCHMARKS 29).
 //!
 //! Each job is a typed closure whose answer comes back on its own channel, so there is no
 //! enum of job kinds to match on. The hygiene every job gets: it is dropped before it starts
@@ -88,8 +92,25 @@ impl Executor {
                 std::thread::Builder::new()
                     .name(format!("focusreg-worker-{k}"))
                     .spawn(move || {
-                        while let Some(job) = next_job(&m, &s) {
-                            job();
+                        // The worker is a pool of its own, one thread: a job's parallel loops
+                        // run in it, so a worker never waits for another thread to finish a
+                        // loop's tail; the cores are kept busy by running one job per worker.
+                        let own = rayon::ThreadPoolBuilder::new()
+                            .num_threads(1)
+                            .use_current_thread()
+                            .thread_name(move |_| format!("focusreg-worker-{k}"))
+                            .build();
+                        match own {
+                            Ok(pool) => pool.install(|| {
+                                while let Some(job) = next_job(&m, &s) {
+                                    job();
+                                }
+                            }),
+                            Err(_) => {
+                                while let Some(job) = next_job(&m, &s) {
+                                    job();
+                                }
+                            }
                         }
                     })
                     .expect("spawn worker thread")
@@ -216,6 +237,24 @@ mod tests {
             .unwrap();
         tokio::time::sleep(Duration::from_millis(50)).await;
         (hold_tx, blocker)
+    }
+
+    /// A job's parallel loop runs on the worker that took the job, not on a shared pool.
+    #[tokio::test]
+    async fn a_jobs_parallel_loops_run_on_its_worker() {
+        use rayon::prelude::*;
+        let ex = exec(2, 8);
+        let reply = ex
+            .submit(Lane::Match, Deadline::NONE, || {
+                let me = std::thread::current().id();
+                let on: std::collections::HashSet<_> =
+                    (0..10_000).into_par_iter().map(|_| std::thread::current().id()).collect();
+                Ok((on.len(), on.contains(&me), rayon::current_num_threads()))
+            })
+            .unwrap();
+        let (threads, on_worker, pool) = reply.await.unwrap().unwrap().value;
+        assert_eq!((threads, on_worker, pool), (1, true, 1));
+        ex.shutdown();
     }
 
     #[tokio::test]
