@@ -9,7 +9,9 @@
 #   scripts/compare.sh BASE_REV SET [SET...]     e.g. scripts/compare.sh 1bd8412 ../shared/bench/dev
 #
 # Environment: ROUNDS (default 2), BENCH_ARGS (extra flags for both, e.g. "--per-object 2"),
-# OUT (default target/compare), NEW_BIN (default target/release/focusreg, built if missing).
+# OUT (default target/compare), NEW_BIN (default target/release/focusreg, built if missing),
+# BASE_BIN with BASE_MODELS: a binary of BASE_REV built earlier and the networks it was built
+# with, used instead of the worktree (no cold build; BASE_REV then only labels the report).
 # Writes OUT/<rev>/<set>/<build>-<round>/ (predictions and summary JSON) and OUT/report.txt.
 set -euo pipefail
 BASE=${1:?usage: compare.sh BASE_REV SET [SET...]}
@@ -20,9 +22,16 @@ ROUNDS=${ROUNDS:-2}
 OUT=${OUT:-$ROOT/target/compare}
 REV=$(git -C "$ROOT" rev-parse --short "$BASE")
 WT="$OUT/worktree-$REV"
-BASE_BIN="$WT/target/release/focusreg"
 NEW_BIN=${NEW_BIN:-$ROOT/target/release/focusreg}
 mkdir -p "$OUT"
+if [ -n "${BASE_BIN:-}" ]; then
+  # The networks go with the binary: without them `auto` would run another method.
+  BASE_MODELS=${BASE_MODELS:?compare: with BASE_BIN, BASE_MODELS names the networks that binary uses}
+  [ -x "$BASE_BIN" ] || { echo "compare: BASE_BIN $BASE_BIN is not an executable" >&2; exit 2; }
+else
+  BASE_BIN="$WT/target/release/focusreg"
+  BASE_MODELS="$WT/models"
+fi
 if [ ! -x "$BASE_BIN" ]; then
   [ -d "$WT" ] || git -C "$ROOT" worktree add --detach "$WT" "$REV" >/dev/null
   echo "compare: building $REV in $WT (a cold release build: minutes)"
@@ -33,7 +42,7 @@ if [ ! -x "$NEW_BIN" ]; then
 fi
 # A base without its own networks would silently run the geometric method under `auto` and
 # compare unlike with unlike (a hand-made base directory holding only a copied binary).
-for dir in "$WT/models" "$ROOT/models"; do
+for dir in "$BASE_MODELS" "$ROOT/models"; do
   [ -d "$dir" ] || { echo "compare: $dir is missing: link the networks there (ln -s)" >&2; exit 2; }
 done
 # Both builds find the same ONNX Runtime library and networks (the base's own models/).
@@ -43,7 +52,7 @@ for set in "$@"; do
   name=$(basename "$set")
   for round in $(seq "$ROUNDS"); do
     for build in base new; do
-      bin=$BASE_BIN; models="$WT/models"
+      bin=$BASE_BIN; models="$BASE_MODELS"
       [ $build = new ] && { bin=$NEW_BIN; models="$ROOT/models"; }
       dir="$OUT/$REV/$name/$build-$round"
       rm -rf "$dir"; mkdir -p "$dir"
