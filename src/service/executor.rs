@@ -95,21 +95,16 @@ impl Executor {
                         // The worker is a pool of its own, one thread: a job's parallel loops
                         // run in it, so a worker never waits for another thread to finish a
                         // loop's tail; the cores are kept busy by running one job per worker.
-                        let own = rayon::ThreadPoolBuilder::new()
-                            .num_threads(1)
-                            .use_current_thread()
-                            .thread_name(move |_| format!("focusreg-worker-{k}"))
-                            .build();
-                        match own {
-                            Ok(pool) => pool.install(|| {
-                                while let Some(job) = next_job(&m, &s) {
-                                    job();
-                                }
-                            }),
-                            Err(_) => {
-                                while let Some(job) = next_job(&m, &s) {
-                                    job();
-                                }
+                        let serve = || {
+                            while let Some(job) = next_job(&m, &s) {
+                                job();
+                            }
+                        };
+                        match rayon::ThreadPoolBuilder::new().num_threads(1).use_current_thread().build() {
+                            Ok(pool) => pool.install(serve),
+                            Err(e) => {
+                                tracing::warn!(worker = k, error = %e, "no pool of its own: loops go to the shared pool");
+                                serve()
                             }
                         }
                     })
