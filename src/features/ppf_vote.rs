@@ -13,11 +13,12 @@ use crate::deadline::{Deadline, Expired};
 use crate::geometry::kdtree::squared_distance;
 use crate::geometry::{KdIndex, Pose};
 
-/// Scene side of a vote: oriented points and an index over them.
+/// Scene side of a vote: oriented points, and an index over them where voting needs one
+/// (see [`partner_index`]).
 pub struct VoteScene<'a> {
     pub points: &'a [Point3<f32>],
     pub normals: &'a [Vector3<f32>],
-    pub index: &'a KdIndex,
+    pub index: Option<&'a KdIndex>,
 }
 
 /// Model side: the table and its points (the table's `first` indexes them).
@@ -124,11 +125,21 @@ pub fn vote(
 /// index order without a sort.
 const SCAN_PARTNERS_UP_TO: usize = 4096;
 
+/// The index [`vote`] needs over `points`: none for a cloud small enough to scan (a proposal's
+/// crop), so that no tree is built for nothing.
+pub fn partner_index(points: &[Point3<f32>]) -> Option<KdIndex> {
+    (points.len() > SCAN_PARTNERS_UP_TO).then(|| KdIndex::new(points))
+}
+
 /// The scene points within `radius` of `q` (inclusive, as the tree's radius query), in index
 /// order, into `out`.
 fn partners_of(scene: &VoteScene<'_>, q: &Point3<f32>, radius: f32, out: &mut Vec<usize>) {
     out.clear();
-    if scene.points.len() <= SCAN_PARTNERS_UP_TO {
+    let tree = scene.index.filter(|_| scene.points.len() > SCAN_PARTNERS_UP_TO);
+    if let Some(index) = tree {
+        out.extend(index.within(q, radius));
+        out.sort_unstable();
+    } else {
         let r2 = radius * radius;
         out.extend(
             scene
@@ -138,9 +149,6 @@ fn partners_of(scene: &VoteScene<'_>, q: &Point3<f32>, radius: f32, out: &mut Ve
                 .filter(|(_, p)| squared_distance(&[p.x, p.y, p.z], q) <= r2)
                 .map(|(j, _)| j),
         );
-    } else {
-        out.extend(scene.index.within(q, radius));
-        out.sort_unstable();
     }
 }
 
@@ -259,7 +267,7 @@ mod tests {
         let sp = transform_points(&gt, &mp);
         let sn = rotate_vectors(&gt, &mn);
         let index = KdIndex::new(&sp);
-        let scene = VoteScene { points: &sp, normals: &sn, index: &index };
+        let scene = VoteScene { points: &sp, normals: &sn, index: Some(&index) };
         let refs: Vec<usize> = (0..sp.len()).step_by(5).collect();
         let votes = vote(&scene, &model, &refs, &VoteParams::default(), Deadline::NONE).unwrap();
         assert_eq!(votes.len(), refs.len());
@@ -286,7 +294,7 @@ mod tests {
             pts[3] = Point3::new(0.75, 0.5, 0.5);
             let index = KdIndex::new(&pts);
             let normals = vec![Vector3::z(); n];
-            let scene = VoteScene { points: &pts, normals: &normals, index: &index };
+            let scene = VoteScene { points: &pts, normals: &normals, index: Some(&index) };
             let mut got = Vec::new();
             partners_of(&scene, &q, 0.25, &mut got);
             let mut want = index.within(&q, 0.25);

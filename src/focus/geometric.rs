@@ -70,7 +70,7 @@ impl Focuser for PpfFocuser {
         let refs: Vec<usize> = (0..s.len()).step_by(self.ref_stride.max(1)).collect();
         let model_normals = model.ppf_points.normals.as_deref().unwrap_or_default();
         let votes = vote(
-            &VoteScene { points: &s.points, normals: &s.normals, index: &s.index },
+            &VoteScene { points: &s.points, normals: &s.normals, index: Some(&s.index) },
             &VoteModel {
                 table: &model.ppf,
                 points: &model.ppf_points.points,

@@ -1,9 +1,11 @@
 //! Learning-free matching inside a proposal: point-pair pose voting restricted to the crop,
 //! then clustering of the per-reference poses (Drost's pose clustering), best clusters first.
 
+use nalgebra::{Point3, Vector3};
+
 use super::{Hypothesis, MatchError, Matcher};
 use crate::deadline::Deadline;
-use crate::features::ppf_vote::{RefVote, VoteModel, VoteParams, VoteScene, vote};
+use crate::features::ppf_vote::{RefVote, VoteModel, VoteParams, VoteScene, partner_index, vote};
 use crate::focus::proposal::Proposal;
 use crate::geometry::Pose;
 use crate::geometry::transform::{rotation_error_deg, translation_error};
@@ -63,17 +65,19 @@ impl Matcher for PpfMatcher {
         model: &PreparedModel,
         deadline: Deadline,
     ) -> Result<Vec<Hypothesis>, MatchError> {
-        let crop = scene.coarse.subset(&proposal.coarse);
+        let points: Vec<Point3<f32>> = proposal.coarse.iter().map(|&i| scene.coarse.points[i]).collect();
+        let normals: Vec<Vector3<f32>> = proposal.coarse.iter().map(|&i| scene.coarse.normals[i]).collect();
+        let index = partner_index(&points);
         // Reference points near the center are on the instance more often than those at the
         // rim of the crop, which mostly belong to neighbours.
         let c = proposal.center.position.cast::<f32>();
         let inner = (self.ref_radius * model.radius) as f32;
-        let refs: Vec<usize> = (0..crop.len())
-            .filter(|&i| (crop.points[i] - c).norm() <= inner)
+        let refs: Vec<usize> = (0..points.len())
+            .filter(|&i| (points[i] - c).norm() <= inner)
             .step_by(self.ref_stride.max(1))
             .collect();
         let votes = vote(
-            &VoteScene { points: &crop.points, normals: &crop.normals, index: &crop.index },
+            &VoteScene { points: &points, normals: &normals, index: index.as_ref() },
             &VoteModel {
                 table: &model.ppf,
                 points: &model.ppf_points.points,
