@@ -145,10 +145,16 @@ impl GridIndex {
                 for y in y0..=y1 {
                     let shell_row = (z - c[2]).abs() == ring || (y - c[1]).abs() == ring;
                     if shell_row {
+                        // The row's cells are contiguous in cell order: one run of slots, read
+                        // in the order visiting them one by one would.
                         let (x0, x1) = clip(c[0] - ring, c[0] + ring, 0);
-                        for x in x0..=x1 {
-                            visit(x, y, z, &mut best);
+                        if x0 > x1 {
+                            continue; // the row lies beside the grid
                         }
+                        let row = ((z * dims[1] + y) * dims[0]) as usize;
+                        let slots = self.start[row + x0 as usize] as usize
+                            ..self.start[row + x1 as usize + 1] as usize;
+                        self.closest_of(slots, q, &mut best);
                     } else {
                         for x in [c[0] - ring, c[0] + ring] {
                             if (0..dims[0]).contains(&x) {
@@ -334,6 +340,29 @@ mod tests {
             let off = Point3::new(1000.0, 0.0, 0.0);
             let distance = |n: Option<Neighbor>| n.map(|n| n.distance);
             assert_eq!(distance(grid.nearest_within(&off, 2000.0)), distance(tree.nearest(&off)));
+        }
+    }
+
+    /// Queries a cell or more beside the grid's box, within range of it: the rows of cells
+    /// clipped to the grid are empty there, and read as empty.
+    #[test]
+    fn queries_beside_the_box_answer_as_the_k_d_tree() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let cell = 0.01f32;
+        // A block filled throughout, so that the cells before a clipped row are not empty.
+        let pts: Vec<Point3<f32>> = (0..4000)
+            .map(|_| Point3::from(nalgebra::Vector3::from_fn(|_, _| rng.random::<f32>() * 0.1)))
+            .collect();
+        let tree = KdIndex::new(&pts);
+        let grid = GridIndex::new(&pts, cell);
+        for _ in 0..4000 {
+            let mut q = Point3::from(nalgebra::Vector3::from_fn(|_, _| rng.random::<f32>() * 0.1));
+            let axis = rng.random_range(0..3);
+            let off = rng.random_range(1.0..3.5) * cell;
+            q[axis] = if rng.random::<bool>() { -off } else { 0.1 + off };
+            let range = rng.random_range(0.5..4.0) * cell;
+            let want = tree.nearest(&q).filter(|n| n.distance <= range);
+            assert_eq!(grid.nearest_within(&q, range), want, "at {q:?} range {range}");
         }
     }
 

@@ -11,6 +11,7 @@ pub mod range_image;
 use std::sync::Arc;
 
 use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
 
 use self::background::{Plane, PlaneRemoval, remove_support_planes};
 pub use self::error::SceneError;
@@ -20,7 +21,7 @@ use crate::deadline::Deadline;
 use crate::geometry::KdIndex;
 use crate::geometry::grid_index::GridIndex;
 use crate::geometry::normals::estimate_normals_within;
-use crate::geometry::voxel::{voxel_downsample, voxel_grid_indexed};
+use crate::geometry::voxel::{VoxelGrid, voxel_downsample, voxel_grid_indexed};
 use crate::model::PreparedModel;
 
 /// Oriented points with a spatial index.
@@ -69,16 +70,22 @@ impl SceneData {
     /// The scene without the points lying within `radius` of `explained` (posed samples of
     /// instances already found), for another round of focusing on what is left. The samples
     /// are sorted into cells of `radius`, where each point's question (anything that near?)
-    /// reads a few cells.
+    /// reads a few cells. The two clouds are independent, and each point's question too: all
+    /// at once (a tree build is one thread's work).
     pub fn without(&self, explained: &[Point3<f32>], radius: f32) -> SceneData {
         let grid = GridIndex::new(explained, radius);
-        let keep = |c: &OrientedCloud| -> Vec<usize> {
-            (0..c.len()).filter(|&i| grid.nearest_within(&c.points[i], radius).is_none()).collect()
+        let keep = |c: &OrientedCloud| -> OrientedCloud {
+            let kept: Vec<usize> = (0..c.len())
+                .into_par_iter()
+                .filter(|&i| grid.nearest_within(&c.points[i], radius).is_none())
+                .collect();
+            c.subset(&kept)
         };
+        let (fine, coarse) = rayon::join(|| keep(&self.fine), || keep(&self.coarse));
         SceneData {
             num_input_points: self.num_input_points,
-            fine: self.fine.subset(&keep(&self.fine)),
-            coarse: self.coarse.subset(&keep(&self.coarse)),
+            fine,
+            coarse,
             planes: self.planes.clone(),
             range: Arc::clone(&self.range),
         }
@@ -150,8 +157,10 @@ pub fn prepare_scene(
     remove_planes: bool,
     deadline: Deadline,
 ) -> Result<SceneData, SceneError> {
-    let returns = Returns::of(scan, Acquisition::Unknown, model.diameter, model.voxel as f32)?;
-    at_model_scale(scan.len(), &returns, model, remove_planes, deadline)
+    check_scan(scan, model.diameter)?;
+    let (returns, surface) =
+        returns_and_surface(scan, Acquisition::Unknown, model.voxel as f32, model, remove_planes, deadline);
+    Ok(at_model_scale(scan.len(), &returns, surface?, model))
 }
 
 /// Prepares a scan for several models at once (a request for several parts): the checks,
@@ -168,7 +177,11 @@ pub fn prepare_scenes(
 ) -> Result<Vec<Arc<SceneData>>, SceneError> {
     let largest = models.iter().map(|m| m.diameter).fold(0.0, f64::max);
     let finest = models.iter().map(|m| m.voxel as f32).fold(f32::INFINITY, f32::min);
-    let returns = Returns::of(scan, acquisition, largest, finest)?;
+    check_scan(scan, largest)?;
+    let Some(first) = models.first() else { return Ok(Vec::new()) };
+    let (returns, first_surface) =
+        returns_and_surface(scan, acquisition, finest, first, remove_planes, deadline);
+    let mut first_surface = Some(first_surface);
     let mut done: Vec<(ScaleKey, Arc<SceneData>)> = Vec::new();
     let mut scenes = Vec::with_capacity(models.len());
     for model in models {
@@ -176,7 +189,12 @@ pub fn prepare_scenes(
         let scene = match done.iter().find(|(k, _)| *k == key) {
             Some((_, s)) => Arc::clone(s),
             None => {
-                let s = Arc::new(at_model_scale(scan.len(), &returns, model, remove_planes, deadline)?);
+                // The first model's comes first: the first scale made is its own.
+                let surface = match first_surface.take() {
+                    Some(made) => made?,
+                    None => Surface::of(returns.points(), model, remove_planes, deadline)?,
+                };
+                let s = Arc::new(at_model_scale(scan.len(), &returns, surface, model));
                 done.push((key, Arc::clone(&s)));
                 s
             }
@@ -200,6 +218,45 @@ impl ScaleKey {
     }
 }
 
+/// Refuses a scan that cannot be prepared for a model of `diameter`: empty, with a
+/// non-finite coordinate, with nothing in front of the camera, or of an implausible scale.
+fn check_scan(scan: &PointCloud, diameter: f64) -> Result<(), SceneError> {
+    if scan.is_empty() {
+        return Err(SceneError::EmptyScene);
+    }
+    if let Some(i) = scan.points.iter().position(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
+    {
+        return Err(SceneError::NonFinitePoint { index: i });
+    }
+    if !scan.points.iter().any(|p| p.z > 0.0) {
+        return Err(SceneError::NothingInFront);
+    }
+    check_scale(scan, diameter)
+}
+
+/// The returns of a checked scan and, made beside them, `model`'s surface. The pitch's tree
+/// and the voxel grid are each one thread's work, so the two run at once (a dev scene's
+/// preparation 0.9x); the surface is made from every return, and made again from the
+/// distinct ones in the rare scan that repeats some.
+fn returns_and_surface<'a>(
+    scan: &'a PointCloud,
+    acquisition: Acquisition,
+    voxel: f32,
+    model: &PreparedModel,
+    remove_planes: bool,
+    deadline: Deadline,
+) -> (Returns<'a>, Result<Surface, SceneError>) {
+    let (returns, surface) = rayon::join(
+        || Returns::of(scan, acquisition, voxel),
+        || Surface::of(&scan.points, model, remove_planes, deadline),
+    );
+    let surface = match returns.distinct {
+        None => surface,
+        Some(_) => Surface::of(returns.points(), model, remove_planes, deadline),
+    };
+    (returns, surface)
+}
+
 /// The distinct returns of a checked scan and its pitch as an image.
 struct Returns<'a> {
     pitch: f64,
@@ -211,29 +268,11 @@ struct Returns<'a> {
 }
 
 impl<'a> Returns<'a> {
-    /// Checks `scan` (for a model of `diameter`) and finds its repeated returns at a spacing
-    /// set by the finest `voxel` the scan is prepared at; a depth image has none, and its
-    /// pitch is known.
-    fn of(
-        scan: &'a PointCloud,
-        acquisition: Acquisition,
-        diameter: f64,
-        voxel: f32,
-    ) -> Result<Self, SceneError> {
-        if scan.is_empty() {
-            return Err(SceneError::EmptyScene);
-        }
-        if let Some(i) =
-            scan.points.iter().position(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
-        {
-            return Err(SceneError::NonFinitePoint { index: i });
-        }
-        if !scan.points.iter().any(|p| p.z > 0.0) {
-            return Err(SceneError::NothingInFront);
-        }
-        check_scale(scan, diameter)?;
+    /// Finds the repeated returns of a checked `scan` at a spacing set by the finest `voxel`
+    /// the scan is prepared at; a depth image has none, and its pitch is known.
+    fn of(scan: &'a PointCloud, acquisition: Acquisition, voxel: f32) -> Self {
         if let Acquisition::DepthImage { pitch, origin } = acquisition {
-            return Ok(Self { pitch, origin, distinct: None, scan: &scan.points });
+            return Self { pitch, origin, distinct: None, scan: &scan.points };
         }
         // Returns this close to an earlier one are that return again (a client that repeats or
         // jitters points, or merges two captures): one point each, so that the answer does not
@@ -247,7 +286,7 @@ impl<'a> Returns<'a> {
         } else {
             None
         };
-        Ok(Self { pitch: pitch.pitch, origin: (0.0, 0.0), distinct, scan: &scan.points })
+        Self { pitch: pitch.pitch, origin: (0.0, 0.0), distinct, scan: &scan.points }
     }
 
     fn points(&self) -> &[Point3<f32>] {
@@ -255,45 +294,76 @@ impl<'a> Returns<'a> {
     }
 }
 
-/// The scene at one model's scale: voxel grid, normals, support planes, range image.
+/// A scan at one model's voxel size: the grid, its normals and the support planes found.
+struct Surface {
+    grid: VoxelGrid,
+    normals: Vec<Vector3<f32>>,
+    /// Per grid point: not on a removed plane.
+    keep: Vec<bool>,
+    planes: Vec<Plane>,
+}
+
+impl Surface {
+    fn of(
+        points: &[Point3<f32>],
+        model: &PreparedModel,
+        remove_planes: bool,
+        deadline: Deadline,
+    ) -> Result<Self, SceneError> {
+        let voxel = model.voxel as f32;
+        let grid = voxel_grid_indexed(points, voxel as f64);
+        if grid.points.len() < MIN_POINTS {
+            return Err(SceneError::TooFewPoints { got: grid.points.len(), min: MIN_POINTS });
+        }
+        deadline.check()?;
+        let normals = estimate_normals_within(&grid.points, 12, 3.0 * voxel, Point3::origin()).normals;
+        deadline.check()?;
+        let (keep, planes) = if remove_planes {
+            remove_support_planes(
+                &grid.points,
+                &normals,
+                &PlaneRemoval::for_model(voxel, model.diameter as f32),
+            )
+        } else {
+            (vec![true; grid.points.len()], Vec::new())
+        };
+        deadline.check()?;
+        Ok(Self { grid, normals, keep, planes })
+    }
+}
+
+/// The scene at one model's scale from its surface: the range image of the returns, and the
+/// surface without its planes at voxel level and at the pair-feature step.
 fn at_model_scale(
     num_input_points: usize,
     returns: &Returns<'_>,
+    surface: Surface,
     model: &PreparedModel,
-    remove_planes: bool,
-    deadline: Deadline,
-) -> Result<SceneData, SceneError> {
-    let voxel = model.voxel as f32;
-    let points = returns.points();
-    let grid = voxel_grid_indexed(points, voxel as f64);
-    if grid.points.len() < MIN_POINTS {
-        return Err(SceneError::TooFewPoints { got: grid.points.len(), min: MIN_POINTS });
-    }
-    deadline.check()?;
-    let normals = estimate_normals_within(&grid.points, 12, 3.0 * voxel, Point3::origin()).normals;
-    deadline.check()?;
-    let (keep, planes) = if remove_planes {
-        remove_support_planes(&grid.points, &normals, &PlaneRemoval::for_model(voxel, model.diameter as f32))
-    } else {
-        (vec![true; grid.points.len()], Vec::new())
-    };
-    deadline.check()?;
-    // A scan point is background exactly when its voxel was removed with a plane.
-    let range =
-        RangeImage::on_grid(points, returns.pitch, returns.origin, |i| !keep[grid.cell_of[i] as usize]);
-    let kept: Vec<usize> = (0..grid.points.len()).filter(|&i| keep[i]).collect();
-    let fine_points: Vec<Point3<f32>> = kept.iter().map(|&i| grid.points[i]).collect();
-    let fine_normals: Vec<Vector3<f32>> = kept.iter().map(|&i| normals[i]).collect();
-    let step = model.params.ppf_step_voxels as f64 * model.voxel;
-    let coarse = voxel_downsample(&PointCloud::with_normals(fine_points.clone(), fine_normals.clone()), step);
-    let coarse_normals = coarse.normals.unwrap_or_default();
-    Ok(SceneData {
-        num_input_points,
-        fine: OrientedCloud::new(fine_points, fine_normals),
-        coarse: OrientedCloud::new(coarse.points, coarse_normals),
-        planes,
-        range: Arc::new(range),
-    })
+) -> SceneData {
+    let Surface { grid, normals, keep, planes } = surface;
+    // Independent, and each mostly one thread's work (an image, two trees): at once.
+    let (range, (fine, coarse)) = rayon::join(
+        // A scan point is background exactly when its voxel was removed with a plane.
+        || {
+            RangeImage::on_grid(returns.points(), returns.pitch, returns.origin, |i| {
+                !keep[grid.cell_of[i] as usize]
+            })
+        },
+        || {
+            let kept: Vec<usize> = (0..grid.points.len()).filter(|&i| keep[i]).collect();
+            let fine_points: Vec<Point3<f32>> = kept.iter().map(|&i| grid.points[i]).collect();
+            let fine_normals: Vec<Vector3<f32>> = kept.iter().map(|&i| normals[i]).collect();
+            let step = model.params.ppf_step_voxels as f64 * model.voxel;
+            let coarse =
+                voxel_downsample(&PointCloud::with_normals(fine_points.clone(), fine_normals.clone()), step);
+            let coarse_normals = coarse.normals.unwrap_or_default();
+            rayon::join(
+                || OrientedCloud::new(fine_points, fine_normals),
+                || OrientedCloud::new(coarse.points, coarse_normals),
+            )
+        },
+    );
+    SceneData { num_input_points, fine, coarse, planes, range: Arc::new(range) }
 }
 
 #[cfg(test)]
