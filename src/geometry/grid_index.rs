@@ -181,13 +181,21 @@ impl GridIndex {
     /// the normals' neighbourhoods of a voxel-level scan, with cells of that radius.
     pub fn knn_within(&self, q: &Point3<f32>, k: usize, radius: f32) -> Vec<Neighbor> {
         let mut found: Vec<(f32, u32)> = Vec::with_capacity(4 * k.min(64));
+        self.knn_within_into(q, k, radius, &mut found);
+        found.into_iter().map(|(d2, id)| Neighbor { index: id as usize, distance: d2.sqrt() }).collect()
+    }
+
+    /// [`Self::knn_within`] into a buffer the caller keeps (squared distance, input index),
+    /// so that a query per point of a cloud allocates nothing.
+    pub fn knn_within_into(&self, q: &Point3<f32>, k: usize, radius: f32, found: &mut Vec<(f32, u32)>) {
+        found.clear();
         if self.points.is_empty()
             || k == 0
             || radius.is_nan()
             || radius < 0.0
             || !q.coords.iter().all(|c| c.is_finite())
         {
-            return Vec::new();
+            return;
         }
         let r2 = radius * radius;
         // The block of cells the ball's bounding box overlaps, clipped to the grid (in f64, so
@@ -200,7 +208,7 @@ impl GridIndex {
         };
         let [(x0, x1), (y0, y1), (z0, z1)] = [span(0), span(1), span(2)];
         if x0 > x1 || y0 > y1 || z0 > z1 {
-            return Vec::new();
+            return;
         }
         let [x0, x1, y0, y1, z0, z1] = [x0, x1, y0, y1, z0, z1].map(|v| v as usize);
         for z in z0..=z1 {
@@ -223,7 +231,6 @@ impl GridIndex {
             found.truncate(k);
         }
         found.sort_unstable_by(by);
-        found.into_iter().map(|(d2, id)| Neighbor { index: id as usize, distance: d2.sqrt() }).collect()
     }
 
     /// Updates `best` with the points in `slots` (in cell order) nearer to `q`; the first of

@@ -52,7 +52,32 @@ pub fn estimate_normals_within(
     viewpoint: Point3<f32>,
 ) -> Normals {
     let grid = GridIndex::new(points, radius);
-    normals_from(points, points, |p| grid.knn_within(p, k, radius), viewpoint)
+    // Per thread, the query's buffer and the neighbours' points: nothing allocated per point.
+    let (normals, curvature): (Vec<_>, Vec<_>) = points
+        .par_iter()
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |(found, pts): &mut (Vec<(f32, u32)>, Vec<Point3<f32>>), p| {
+                grid.knn_within_into(p, k, radius, found);
+                pts.clear();
+                pts.extend(found.iter().map(|&(_, i)| points[i as usize]));
+                normal_at(p, pts, viewpoint)
+            },
+        )
+        .unzip();
+    Normals { normals, curvature }
+}
+
+/// The normal at `p` from its neighbours' points `pts`, toward `viewpoint`, with the surface
+/// variation.
+fn normal_at(p: &Point3<f32>, pts: &[Point3<f32>], viewpoint: Point3<f32>) -> (Vector3<f32>, f32) {
+    let to_view = (viewpoint - p).try_normalize(1e-12).unwrap_or(Vector3::z());
+    if pts.len() < 3 {
+        return (to_view, 1.0 / 3.0);
+    }
+    let (n, curv) = pca_normal(pts);
+    let n = if n.dot(&to_view) < 0.0 { -n } else { n };
+    (n, curv)
 }
 
 fn normals_from(
@@ -64,15 +89,8 @@ fn normals_from(
     let (normals, curvature): (Vec<_>, Vec<_>) = queries
         .par_iter()
         .map(|p| {
-            let nb = neighbours(p);
-            let to_view = (viewpoint - p).try_normalize(1e-12).unwrap_or(Vector3::z());
-            if nb.len() < 3 {
-                return (to_view, 1.0 / 3.0);
-            }
-            let pts: Vec<Point3<f32>> = nb.iter().map(|n| support[n.index]).collect();
-            let (n, curv) = pca_normal(&pts);
-            let n = if n.dot(&to_view) < 0.0 { -n } else { n };
-            (n, curv)
+            let pts: Vec<Point3<f32>> = neighbours(p).iter().map(|n| support[n.index]).collect();
+            normal_at(p, &pts, viewpoint)
         })
         .unzip();
     Normals { normals, curvature }
