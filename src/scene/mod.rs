@@ -189,7 +189,8 @@ pub fn prepare_scenes(
         let scene = match done.iter().find(|(k, _)| *k == key) {
             Some((_, s)) => Arc::clone(s),
             None => {
-                // The first model's comes first: the first scale made is its own.
+                // The first scale made is the first model's: its surface was made beside
+                // the returns.
                 let surface = match first_surface.take() {
                     Some(made) => made?,
                     None => Surface::of(returns.points(), model, remove_planes, deadline)?,
