@@ -109,7 +109,9 @@ fn bins_without_the_model_get_no_poses() {
 /// bracket's leg or a box's face can go to those parts, and a tee whose stem would sit inside a
 /// found box is impossible (`pose::collision`). Only the target's poses are scored, so a
 /// bracket or box pose leaking into them would count as wrong. On this seed: the tee alone 14
-/// of 32 poses right; named, 14 of 28 before the collision check, 14 of 22 with it.
+/// of 32 poses right; named, 14 of 28 before the collision check, 14 of 22 with it. Since the
+/// far-clutter gate (BENCHMARKS.md section 31) turns away 3 of the tee-alone's wrong poses on
+/// its own (alone 14 of 29), naming removes 7 of the 15 left: asserted, at least 40 %.
 #[test]
 fn naming_the_other_parts_removes_wrong_poses() {
     let tmp = tempfile::tempdir().unwrap();
@@ -127,8 +129,8 @@ fn naming_the_other_parts_removes_wrong_poses() {
     );
     let (wrong, wrong_named) = (poses - right, poses_named - right_named);
     assert!(
-        wrong_named * 2 <= wrong,
-        "naming the other parts gave {wrong_named} wrong poses, the tee alone {wrong}: not half as many"
+        wrong_named * 5 <= wrong * 3,
+        "naming the other parts gave {wrong_named} wrong poses, the tee alone {wrong}: not 40 % fewer"
     );
     assert!(right_named + 1 >= right, "naming the other parts lost tees: {right_named} right, alone {right}");
     assert!(right_named * 10 >= targets * 7, "{right_named} of {targets} tees found");

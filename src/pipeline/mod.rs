@@ -368,9 +368,10 @@ impl Pipeline {
             let surface_model = surface_model.get_or_init(|| {
                 ModelSurface::new(samples, normals, model.center, model.radius, vparams.sample_spacing)
             });
-            let surface = surface_evidence(surface_model, &pose, &scene.fine, &vparams);
+            let surface = surface_evidence(surface_model, &pose, &scene.fine, &scene.coarse, &vparams);
             let evidence = Evidence { surface, ..scan_only };
-            let confidence = calibration.probability(&evidence);
+            // A pose on a larger part is wrong whatever the rest of the evidence says.
+            let confidence = if surface.on_larger_part() { 0.0 } else { calibration.probability(&evidence) };
             let center = pose * model.center;
             let payload = Instance {
                 pose,
