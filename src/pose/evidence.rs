@@ -59,7 +59,7 @@ impl SurfaceEvidence {
     }
 
     /// Whether the surface around the pose carries on so far past it that the pose lies on a
-    /// larger part: such a pose is not returned, whatever its confidence.
+    /// larger part: such a pose gets confidence 0, whatever the calibration would say.
     pub fn on_larger_part(&self) -> bool {
         self.far_clutter_ratio() > MAX_FAR_CLUTTER
     }
@@ -420,8 +420,7 @@ mod tests {
         assert_eq!((alone.far_clutter, alone.far_clutter_ratio()), (0, 0.0), "{alone:?}");
         // From the 2 mm tolerance out to 0.4 radii (5.7 mm), all round: a third of the points.
         assert!(big.far_clutter_ratio() > MAX_FAR_CLUTTER, "{big:?}");
-        // Points 4-5.7 mm past an edge: beyond the near band, whose nearest few samples there are
-        // all on the edge row; the far band's wider look finds the plane they continue.
+        // Points 5 mm past an edge: beyond the near band's 4 voxels, within the far band's 5.7 mm.
         let ring = surface_evidence(&model, &pose, &plane(10, 1, 0.3), &plane(15, 15, 0.3), &params);
         assert!(ring.far_clutter >= 4, "{ring:?}");
         assert!(big.on_larger_part() && !alone.on_larger_part());
