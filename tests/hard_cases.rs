@@ -109,9 +109,11 @@ fn bins_without_the_model_get_no_poses() {
 /// bracket's leg or a box's face can go to those parts, and a tee whose stem would sit inside a
 /// found box is impossible (`pose::collision`). Only the target's poses are scored, so a
 /// bracket or box pose leaking into them would count as wrong. On this seed: the tee alone 14
-/// of 32 poses right; named, 14 of 28 before the collision check, 14 of 22 with it. Since the
-/// far-clutter gate (BENCHMARKS.md section 31) turns away 3 of the tee-alone's wrong poses on
-/// its own (alone 14 of 29), naming removes 7 of the 15 left: asserted, at least 40 %.
+/// of 32 poses right; named, 14 of 28 before the collision check, 14 of 22 with it. The
+/// far-clutter gate now turns most of the tee-alone's wrong poses away on its own (14 of 29
+/// right with the lenient test of BENCHMARKS.md section 31, 14 of 23 with the strict one of
+/// section 32), so naming is left to remove 1 of the 9: asserted, that the tee alone has no
+/// more wrong poses than right ones, and that naming adds none and loses no tee.
 #[test]
 fn naming_the_other_parts_removes_wrong_poses() {
     let tmp = tempfile::tempdir().unwrap();
@@ -128,9 +130,10 @@ fn naming_the_other_parts_removes_wrong_poses() {
         "tee alone: {right} of {poses} right; with bracket and box named: {right_named} of {poses_named}; {targets} targets"
     );
     let (wrong, wrong_named) = (poses - right, poses_named - right_named);
+    assert!(wrong <= right, "the tee alone: {wrong} wrong poses, {right} right");
     assert!(
-        wrong_named * 5 <= wrong * 3,
-        "naming the other parts gave {wrong_named} wrong poses, the tee alone {wrong}: not 40 % fewer"
+        wrong_named <= wrong,
+        "naming the other parts gave {wrong_named} wrong poses, the tee alone {wrong}"
     );
     assert!(right_named + 1 >= right, "naming the other parts lost tees: {right_named} right, alone {right}");
     assert!(right_named * 10 >= targets * 7, "{right_named} of {targets} tees found");

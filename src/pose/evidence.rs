@@ -34,9 +34,10 @@ pub struct SurfaceEvidence {
     pub clutter: usize,
     /// Points of the coarser scene cloud within tolerance of the posed surface...
     pub far_explained: usize,
-    /// ...and those beyond it, out to [`FAR_CLUTTER_RADII`] model radii, that continue it: a
-    /// part seen on a larger one (a tee in the corner of a box) leaves the box's faces
-    /// unexplained far past its own outline.
+    /// ...and those beyond it, out to [`FAR_CLUTTER_RADII`] model radii, that continue it
+    /// closely (in a sample's plane within [`FAR_PLANE_VOXELS`], the normal within
+    /// [`FAR_AGREEMENT_DEG`]): a part seen on a larger one (a tee in the corner of a box)
+    /// leaves the box's faces unexplained far past its own outline.
     pub far_clutter: usize,
 }
 
@@ -75,10 +76,18 @@ const CONTINUATION_NEIGHBOURS: usize = 8;
 pub const FAR_CLUTTER_RADII: f32 = 0.4;
 /// Model samples looked at for the surface a point of the far band might continue.
 const FAR_NEIGHBOURS: usize = 32;
-/// Above this far-clutter ratio a pose lies on a larger part (BENCHMARKS.md section 31): above
-/// every right pose of the calibration's `fit` sets (at most 0.25 of 546), with a margin; the
-/// wrong tees on the faces of boxes and brackets in the eval mixed bins reach 0.33.
-pub const MAX_FAR_CLUTTER: f64 = 0.3;
+/// How closely a point of the far band must lie in a model sample's tangent plane (voxels), and
+/// how parallel its normal must be (degrees), to continue the model's surface. Stricter than
+/// the near band's two voxels and [`NORMAL_AGREEMENT_DEG`]: among 32 samples of a part with
+/// many face directions (gear teeth) one nearly always passes the lenient test by chance, so a
+/// right pose among its neighbours got ratios up to 0.25; a larger part's face carries the
+/// model's own face on exactly, and still passes (BENCHMARKS.md section 32).
+pub const FAR_PLANE_VOXELS: f32 = 1.0;
+pub const FAR_AGREEMENT_DEG: f32 = 15.0;
+/// Above this far-clutter ratio a pose lies on a larger part (BENCHMARKS.md section 32): above
+/// every right pose of the calibration's `fit` sets (at most 0.123 over 543), with a margin; the
+/// wrong tees on the faces of boxes in the eval mixed and empty bins reach 0.29.
+pub const MAX_FAR_CLUTTER: f64 = 0.15;
 
 /// The model's samples indexed in its own frame, built once per proposal: scene points are
 /// taken into the model frame for each hypothesis instead of re-indexing the posed model.
@@ -133,15 +142,17 @@ pub fn surface_evidence(
     let in_model_frame = |cloud: &OrientedCloud, i: usize| {
         (Point3::from(r * cloud.points[i].coords + t), r * cloud.normals[i])
     };
-    // Whether `p` lies in the tangent plane of one of the `k` samples nearest to it within
-    // `within`, with a normal parallel to `np`'s.
-    let continues = |p: &Point3<f32>, np: &Vector3<f32>, k: usize, within: f32| {
+    // Whether `p` lies within `plane` of the tangent plane of one of the `k` samples nearest to
+    // it within `within`, with a normal that `np` is parallel to (the cosine at least `cos`).
+    let continues = |p: &Point3<f32>, np: &Vector3<f32>, k: usize, within: f32, (cos, plane): (f32, f32)| {
         let index = model.index.get_or_init(|| KdIndex::new(model.samples));
-        index.knn_within(p, k, within).iter().any(|n| {
-            np.dot(&ns[n.index]).abs() >= cos_agree
-                && ns[n.index].dot(&(p - pts[n.index])).abs() <= params.tolerance
-        })
+        index
+            .knn_within(p, k, within)
+            .iter()
+            .any(|n| np.dot(&ns[n.index]).abs() >= cos && ns[n.index].dot(&(p - pts[n.index])).abs() <= plane)
     };
+    let near_test = (cos_agree, params.tolerance);
+    let far_test = (FAR_AGREEMENT_DEG.to_radians().cos(), FAR_PLANE_VOXELS * params.sample_spacing);
     for i in fine.index.within(&query, model.radius as f32 + reach) {
         let (p, np) = in_model_frame(fine, i);
         // Nothing within `reach` is neither explained nor clutter.
@@ -152,7 +163,7 @@ pub fn surface_evidence(
         } else {
             // Near an edge the nearest sample is often on the side face: any of the nearest few
             // whose tangent plane the point lies in, with a parallel normal, is continued.
-            e.clutter += usize::from(continues(&p, &np, CONTINUATION_NEIGHBOURS, reach));
+            e.clutter += usize::from(continues(&p, &np, CONTINUATION_NEIGHBOURS, reach, near_test));
         }
     }
     for i in coarse.index.within(&query, model.radius as f32 + far) {
@@ -162,7 +173,7 @@ pub fn surface_evidence(
             e.far_explained += 1;
         } else {
             // Farther from an edge, the side face's samples are all the nearest few: more.
-            e.far_clutter += usize::from(continues(&p, &np, FAR_NEIGHBOURS, far));
+            e.far_clutter += usize::from(continues(&p, &np, FAR_NEIGHBOURS, far, far_test));
         }
     }
     e
@@ -424,6 +435,28 @@ mod tests {
         let ring = surface_evidence(&model, &pose, &plane(10, 1, 0.3), &plane(15, 15, 0.3), &params);
         assert!(ring.far_clutter >= 4, "{ring:?}");
         assert!(big.on_larger_part() && !alone.on_larger_part());
+        // A neighbour's face meeting the patch's edges at 25 degrees (a roof around it): within
+        // the near band's 30 degrees and two voxels for a few millimetres, but it does not carry
+        // the patch's face on, so it is no far clutter.
+        let tilt = 25f32.to_radians();
+        let roof: Vec<(Point3<f32>, Vector3<f32>)> = (-25..=25)
+            .flat_map(|i| (-25..=25).map(move |j| (i as f32 * v, j as f32 * v)))
+            .map(|(x, y)| {
+                let past = (x.abs() - 0.010).max(y.abs() - 0.010).max(0.0);
+                let n = if past == 0.0 {
+                    Vector3::new(0.0, 0.0, -1.0)
+                } else if x.abs() >= y.abs() {
+                    Vector3::new(x.signum() * tilt.sin(), 0.0, -tilt.cos())
+                } else {
+                    Vector3::new(0.0, y.signum() * tilt.sin(), -tilt.cos())
+                };
+                (Point3::new(x, y, 0.3 + past * tilt.tan()), n)
+            })
+            .collect();
+        let roof = OrientedCloud::new(roof.iter().map(|p| p.0).collect(), roof.iter().map(|p| p.1).collect());
+        let leaning = surface_evidence(&model, &pose, &roof, &roof, &params);
+        assert!(leaning.clutter > 0, "the near band counts it: {leaning:?}");
+        assert_eq!(leaning.far_clutter, 0, "{leaning:?}");
     }
 
     /// The mixed bins' wrong tees: a tee in the corner of a box, its flange on the box's top
@@ -466,7 +499,8 @@ mod tests {
             surface_evidence(&surface, &tee_pose, &scene.fine, &scene.coarse, &params)
         };
         let (on_box, alone) = (evidence(&block, box_pose), evidence(&tee, tee_pose));
-        // 0.33 here, and 0.33-0.34 for turns 0.1 rad either way.
+        // 0.33 here: the box's faces carry the tee's on exactly, so the strict far test counts
+        // them nearly as the lenient one of BENCHMARKS.md section 31 did (0.34).
         assert!(on_box.on_larger_part(), "{:.3} {on_box:?}", on_box.far_clutter_ratio());
         assert!(
             !alone.on_larger_part() && alone.far_clutter_ratio() < 0.1,
