@@ -76,13 +76,14 @@ const CONTINUATION_NEIGHBOURS: usize = 8;
 pub const FAR_CLUTTER_RADII: f32 = 0.4;
 /// Model samples looked at for the surface a point of the far band might continue.
 const FAR_NEIGHBOURS: usize = 32;
-/// How closely a point of the far band must lie in a model sample's tangent plane (voxels), and
-/// how parallel its normal must be (degrees), to continue the model's surface. Stricter than
-/// the near band's two voxels and [`NORMAL_AGREEMENT_DEG`]: among 32 samples of a part with
-/// many face directions (gear teeth) one nearly always passes the lenient test by chance, so a
-/// right pose among its neighbours got ratios up to 0.25; a larger part's face carries the
-/// model's own face on exactly, and still passes (BENCHMARKS.md section 32).
+/// How closely a point of the far band must lie in a model sample's tangent plane to continue
+/// the model's surface (voxels). With [`FAR_AGREEMENT_DEG`], stricter than the near band's two
+/// voxels and [`NORMAL_AGREEMENT_DEG`]: among 32 samples of a part with many face directions
+/// (gear teeth) one nearly always passes the lenient test by chance, so right poses among their
+/// neighbours got ratios up to 0.25; a larger part's face carries the model's own face on
+/// exactly, and still passes (BENCHMARKS.md section 32).
 pub const FAR_PLANE_VOXELS: f32 = 1.0;
+/// How parallel the normal of a point of the far band must be to that sample's (degrees).
 pub const FAR_AGREEMENT_DEG: f32 = 15.0;
 /// Above this far-clutter ratio a pose lies on a larger part (BENCHMARKS.md section 32): above
 /// every right pose of the calibration's `fit` sets (at most 0.123 over 543), with a margin; the
