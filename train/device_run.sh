@@ -61,7 +61,7 @@ if [ "$cmd" = adopt ]; then
   "$ROOT/target/release/focusreg" synth --mesh "$DATA/objects/urdf955.obj" --out "$set" --scenes 1 \
     --seed 955000 --n-min 4 --n-max 20 --labels >/dev/null
   "$ROOT/target/release/focusreg" train-match-data --set "$set" --out "$crops" --per-scene 1 >/dev/null
-  sample=$(ls -d "$crops"/*/ | head -1)
+  sample=$(ls -d "$crops"/*/ | sed -n 1p)
   rm -rf "$GOLDEN_OUT"
   (cd "$ROOT/train" && "$PY" export_match.py --work "$DATA/match-run" --out "$MODELS_OUT" --golden "$GOLDEN_OUT" \
     --sample "${sample%/}" --mesh "$set/models/urdf955.stl")
@@ -114,8 +114,8 @@ echo "crops: $ntrain train, $nval val in $(( $(date +%s) - t0 )) s"
 left=$(python3 -c "print(max(0.5, $MINUTES - ($(date +%s) - $t0) / 60 - 1.0))")
 (cd "$ROOT/train" && "$PY" train_match.py --data "$WORK/match" --work "$WORK/match-run" --steps "$STEPS" \
   --device auto --minutes "$left" --threads "$JOBS") 2>&1 | tee "$OUT/train.log"
-val=$(ls -d "$WORK"/match/val/*/ | head -1)
-mesh=$(ls "$WORK"/sets/val/*/models/*.stl | head -1)
+val=$(ls -d "$WORK"/match/val/*/ | sed -n 1p)
+mesh=$(ls "$WORK"/sets/val/*/models/*.stl | sed -n 1p)
 (cd "$ROOT/train" && "$PY" export_match.py --work "$WORK/match-run" --out "$OUT/match" --golden "$WORK/golden" \
   --sample "${val%/}" --mesh "$mesh") 2>&1 | tail -3
 cp "$WORK/match-run/last.pt" "$OUT/"
