@@ -114,9 +114,10 @@ echo "crops: $ntrain train, $nval val in $(( $(date +%s) - t0 )) s"
 left=$(python3 -c "print(max(0.5, $MINUTES - ($(date +%s) - $t0) / 60 - 1.0))")
 (cd "$ROOT/train" && "$PY" train_match.py --data "$WORK/match" --work "$WORK/match-run" --steps "$STEPS" \
   --device auto --minutes "$left" --threads "$JOBS") 2>&1 | tee "$OUT/train.log"
+# The checkpoint first: a failed export (its parity check) must not lose the training.
+cp "$WORK/match-run/last.pt" "$OUT/"
 val=$(ls -d "$WORK"/match/val/*/ | sed -n 1p)
 mesh=$(ls "$WORK"/sets/val/*/models/*.stl | sed -n 1p)
 (cd "$ROOT/train" && "$PY" export_match.py --work "$WORK/match-run" --out "$OUT/match" --golden "$WORK/golden" \
-  --sample "${val%/}" --mesh "$mesh") 2>&1 | tail -3
-cp "$WORK/match-run/last.pt" "$OUT/"
+  --sample "${val%/}" --mesh "$mesh") 2>&1 | tail -10
 echo "done in $(( $(date +%s) - t0 )) s: $OUT"
