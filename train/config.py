@@ -55,7 +55,10 @@ def net_config():
 # Rust port; export_match.py writes it (with the learned alpha) to models/match/config.json.
 MATCH = {
     "network": {
-        "widths": [32, 64, 128],  # KPConv encoder (shared by crop and model)
+        "widths": [32, 64, 128],  # encoder (shared by crop and model)
+        # Kernel weights from point-pair features (ppfconv.py), not from offsets in the global
+        # frame: the encoder, and with it the network, is rotation invariant (issue 21).
+        "conv": "ppf",
         "d_model": 64,  # superpoint features
         "c_fine": 32,  # level-1 (point matching) features
         "num_layers": 3,  # [self-attention, cross-attention both ways] x 3
@@ -71,10 +74,17 @@ MATCH = {
         # Crop nodes get an embedding of their distance to the proposal center (the crop origin):
         # the rest of the network is translation invariant, and a crop often holds several copies.
         "center_embedding": True,
+        # The model's nodes get the same embedding of their distance to the model's center: without
+        # it the crop's center embedding has no counterpart to match, and the model's node features
+        # collapsed to one vector (median distance 0.016 between them after 790 steps).
+        "model_center_embedding": True,
     },
     "targets": {
-        "node_pos_radius": 0.075,  # circle positives: crop instance node within this of a posed model node
-        "node_neg_radius": 0.2,  # circle negatives: farther than this, or crop node not on the instance
+        # Circle positives: a crop instance node within this of a posed model node (half the node
+        # spacing of 0.2); negatives: farther than this (two node spacings: nearer nodes share
+        # most of their receptive fields). Before issue 21: 0.075 and 0.2.
+        "node_pos_radius": 0.1,
+        "node_neg_radius": 0.4,
         "ot_num_pairs": 32,  # node pairs per sample for the OT loss
         "point_pos_radius": 0.05,  # GT point match (mutual nearest within a patch pair)
         "overlap_radius": 0.1,  # model node visible: an instance crop L1 point within this
@@ -89,7 +99,7 @@ MATCH = {
         "loss_weights": {"circle": 1.0, "ot": 1.0, "inst_bce": 1.0, "inst_dice": 1.0, "overlap_bce": 1.0,
                          "overlap_dice": 1.0},
         "circle": {"pos_margin": 0.1, "neg_margin": 1.4, "pos_optimal": 0.1, "neg_optimal": 1.4, "log_scale": 24.0},
-        "val_every": 250,
+        "val_every": 1000,
         "val_max": 200,  # validation samples used (the first by name)
         "ckpt_every": 250,
         "log_every": 50,

@@ -8,6 +8,7 @@ training_curve.png}, and the golden parity data: the sample's inputs, the torch 
 """
 import argparse
 import csv
+import math
 import json
 import os
 import shutil
@@ -87,6 +88,29 @@ def plot_curve(csv_path, png_path):
     fig.savefig(png_path, dpi=80)
 
 
+def random_rotation(seed):
+    q, _ = torch.linalg.qr(torch.randn(3, 3, generator=torch.Generator().manual_seed(seed)))
+    return q if torch.det(q) > 0 else -q
+
+
+@torch.no_grad()
+def report_invariance(net, s, reference):
+    """Prints how much the outputs move when crop and model are each turned by a random rotation
+    (the neighbourhood indices stay valid: a rotation keeps every distance): per output row, the
+    largest change relative to the output's largest value; median and p90 over rows."""
+    turned = {k: (dict(v) if isinstance(v, dict) else v) for k, v in s.items()}
+    for side, seed in (("crop", 1), ("model", 2)):
+        rot = random_rotation(seed)
+        for level in range(3):
+            turned[side][f"points_{level}"] = s[side][f"points_{level}"] @ rot.T
+    nodes, fine = net.model_branch(turned["model"])
+    outs = net.proposal_branch(turned["crop"], turned["crop_up_1"], turned["model"], turned["model_up_1"], nodes, fine)
+    for k, v in zip(OUTPUTS, outs):
+        ref = torch.from_numpy(reference[k])
+        e = (v - ref).abs().reshape(v.shape[0], -1).max(1).values / ref.abs().max().clamp(min=1e-12)
+        print(f"rotation invariance: {k:16s} relative change median {e.median():.4f} p90 {e.quantile(0.9):.4f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--work", required=True)
@@ -130,6 +154,7 @@ def main():
                  **{k: v.numpy() for k, v in zip(OUTPUTS, outs)}}
     for k, v in torch_out.items():
         np.save(os.path.join(a.golden, f"out_{k}.npy"), v.astype(np.float32))
+    report_invariance(net, s, torch_out)
     r = postprocess_run({k: torch_out[k] for k in OUTPUTS}, s, alpha, post)
     np.save(os.path.join(a.golden, "pp_corr.npy"), r["corr"].astype(np.float32))
     np.save(os.path.join(a.golden, "pp_pose.npy"), r["pose"].astype(np.float32))
@@ -156,6 +181,8 @@ def main():
     worst = 0.0
     for k in torch_out:
         e = float(np.abs(o[k] - torch_out[k]).max())
+        if not np.isfinite(e):  # a NaN on either side must fail, and max() would skip it
+            e = math.inf
         worst = max(worst, e)
         print(f"onnxruntime vs torch: {k:16s} max abs diff {e:.2e}")
     print(f"worst {worst:.2e} ({'OK' if worst < 1e-4 else 'FAIL'}: tolerance 1e-4)")

@@ -93,11 +93,12 @@ class Unary(nn.Module):
 class ResnetB(nn.Module):
     """KPConv bottleneck: unary -> KPConv -> GN -> LReLU -> unary, plus a shortcut."""
 
-    def __init__(self, cin, cout, radius, sigma, strided):
+    def __init__(self, cin, cout, radius, sigma, strided, conv=None):
+        """`conv(width)` builds the convolution (default KPConv); ppfconv.py passes its own."""
         super().__init__()
         mid = cout // 4
         self.u1 = Unary(cin, mid)
-        self.conv = KPConv(mid, mid, radius, sigma)
+        self.conv = conv(mid) if conv is not None else KPConv(mid, mid, radius, sigma)
         self.norm = GroupNorm1d(mid)
         self.u2 = Unary(mid, cout, act=False)
         self.short = Unary(cin, cout, act=False) if cin != cout else None
@@ -134,13 +135,18 @@ class Encoder(nn.Module):
 
     def levels(self, p0, p1, p2, n0, n1, n2, pool1, pool2):
         """Features at levels 1 and 2: (f1 [n1, w1], f2 [n2, w2])."""
+        l0, l1, l2 = self.sides((p0, n0), (p1, n1), (p2, n2))
         f = torch.ones_like(p0[:, :1])
-        f = F.leaky_relu(self.simple_norm(self.simple(p0, p0, n0, f)), 0.1)
-        f = self.b0(p0, p0, n0, f)
-        f = self.b1s(p1, p0, pool1, f)
-        f1 = self.b1(p1, p1, n1, f)
-        f = self.b2s(p2, p1, pool2, f1)
-        return f1, self.b2(p2, p2, n2, f)
+        f = F.leaky_relu(self.simple_norm(self.simple(l0, l0, n0, f)), 0.1)
+        f = self.b0(l0, l0, n0, f)
+        f = self.b1s(l1, l0, pool1, f)
+        f1 = self.b1(l1, l1, n1, f)
+        f = self.b2s(l2, l1, pool2, f1)
+        return f1, self.b2(l2, l2, n2, f)
+
+    def sides(self, *levels):
+        """What the convolutions take for each (points, neighbours) level: KPConv the points."""
+        return [p for p, _ in levels]
 
     def forward(self, p0, p1, p2, n0, n1, n2, pool1, pool2):
         return self.levels(p0, p1, p2, n0, n1, n2, pool1, pool2)[1]

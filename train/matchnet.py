@@ -27,6 +27,7 @@ import torch.nn.functional as F
 
 from focusnet import (CrossAttention, Encoder, GeometricEmbedding, RpeSelfAttention, key_mask, pad_rows,
                       sinusoid)
+from ppfconv import PPFEncoder
 
 
 class LevelEncoder(Encoder):
@@ -63,7 +64,9 @@ class MatchNet(nn.Module):
         d, c, heads = cfg["d_model"], cfg["c_fine"], cfg["heads"]
         self.cfg = cfg
         w = tuple(cfg["widths"])
-        self.encoder = LevelEncoder(cfg, w)
+        # config "conv": "ppf" is the rotation-invariant encoder (ppfconv.py), "kpconv" the
+        # reference's, whose features change with the part's pose.
+        self.encoder = PPFEncoder(cfg, w) if cfg.get("conv", "kpconv") == "ppf" else LevelEncoder(cfg, w)
         self.node_proj = nn.Linear(w[2], d)
         self.fine_proj = nn.Linear(w[1], c)
         self.embed = GeometricEmbedding(d, cfg["sigma_d"], cfg["sigma_a_deg"])
@@ -82,7 +85,14 @@ class MatchNet(nn.Module):
         """Per CAD model: projected superpoint features [m2, d] and level-1 features [m1, c]."""
         f1, f2 = self.encoder(b["points_0"], b["points_1"], b["points_2"], b["neighbors_0"], b["neighbors_1"],
                               b["neighbors_2"], b["pool_1"], b["pool_2"])
-        return self.node_proj(f2), self.fine_proj(f1)
+        y = self.node_proj(f2)
+        if self.cfg.get("model_center_embedding", False):
+            # The crop's counterpart: the crop is centred on the part's center, so a node's
+            # distance to it is the same on both sides, up to focusing's error (the center is
+            # the mean of the model's level-0 points, close to the samples' centroid).
+            r = torch.sqrt(((b["points_2"] - b["points_0"].mean(0, keepdim=True)) ** 2).sum(-1))
+            y = y + self.center_embed(sinusoid(r / self.cfg["sigma_d"], y.shape[1]))
+        return y, self.fine_proj(f1)
 
     def _geo_pe(self, geodesic, rde):
         return self.geo_proj(sinusoid(geodesic / self.cfg["sigma_geo"], rde.shape[-1])) + rde

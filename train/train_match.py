@@ -7,8 +7,8 @@ post-processing (postprocess_match.py).
         [--device auto] [--minutes M]
 
 Losses (weights in config.MATCH["train"]["loss_weights"]):
-- circle loss on the node features: positives = (crop instance node i, model node j) with
-  |T m_j - c_i| < node_pos_radius; negatives: |T m_j - c_i| > node_neg_radius or i not instance;
+- circle loss on the node features of the crop's instance nodes i and the model nodes j:
+  positives |T m_j - c_i| < node_pos_radius, negatives |T m_j - c_i| > node_neg_radius;
 - OT negative log-likelihood on up to ot_num_pairs node pairs (for every crop node with a
   positive, its closest one; a random subset), patches = the first patch_k level-1 points whose
   parent is the node, GT point matches = mutual nearest under T within point_pos_radius with the
@@ -49,8 +49,12 @@ def build_targets(s, tg, k):
     inst2 = s["crop_inst_2"].numpy() > 0.5
     inst1 = s["crop_inst_1"].numpy() > 0.5
     d = pairwise(c2, m2)
+    # Only instance nodes take part: the crop's other nodes are often other copies of the part,
+    # whose poses the sample does not hold. As negatives they would ask for different features
+    # on identical geometry; which copy is the instance is the instance mask's job, and coarse
+    # matching only sees masked nodes.
     pos = inst2[:, None] & (d < tg["node_pos_radius"])
-    neg = (d > tg["node_neg_radius"]) | ~inst2[:, None]
+    neg = inst2[:, None] & (d > tg["node_neg_radius"])
     # Overlap target: model node visible in the crop.
     if inst1.any():
         overlap = (pairwise(m2, c1[inst1]) < tg["overlap_radius"]).any(1)
