@@ -8,8 +8,8 @@ training_curve.png}, and the golden parity data: the sample's inputs, the torch 
 """
 import argparse
 import csv
-import math
 import json
+import math
 import os
 import shutil
 

@@ -86,11 +86,13 @@ class MatchNet(nn.Module):
         f1, f2 = self.encoder(b["points_0"], b["points_1"], b["points_2"], b["neighbors_0"], b["neighbors_1"],
                               b["neighbors_2"], b["pool_1"], b["pool_2"])
         y = self.node_proj(f2)
-        if self.cfg.get("model_center_embedding", False):
-            # The crop's counterpart: the crop is centred on the part's center, so a node's
-            # distance to it is the same on both sides, up to focusing's error (the center is
-            # the mean of the model's level-0 points, close to the samples' centroid).
-            r = torch.sqrt(((b["points_2"] - b["points_0"].mean(0, keepdim=True)) ** 2).sum(-1))
+        if self.cfg.get("model_center_embedding", False) and self.center_embed is not None:
+            # The crop's counterpart, with the same weights: the crop is centred on the part's
+            # center, so a node's distance to it is the same on both sides, up to focusing's
+            # error (the center is the mean of the model's level-0 points, close to the
+            # samples' centroid).
+            center = b["center"] if "center" in b else b["points_0"].mean(0, keepdim=True)
+            r = torch.sqrt(((b["points_2"] - center) ** 2).sum(-1))
             y = y + self.center_embed(sinusoid(r / self.cfg["sigma_d"], y.shape[1]))
         return y, self.fine_proj(f1)
 

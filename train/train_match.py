@@ -92,9 +92,53 @@ def build_targets(s, tg, k):
     return s
 
 
-def load_match_sample(d, targets=True):
+def radius_neighbors(q, s, radius, width):
+    """src/learned/inputs.rs's radius_neighbors in torch: up to `width` points of s within
+    `radius` of each query, nearest first, padded with len(s)."""
+    d = torch.cdist(q, s)
+    d = d.masked_fill(d > radius, math.inf)
+    k = min(width, s.shape[0])
+    vals, idx = d.sort(1)
+    idx, vals = idx[:, :k], vals[:, :k]
+    idx = idx.masked_fill(torch.isinf(vals), s.shape[0])
+    if k < width:
+        idx = torch.cat([idx, torch.full((q.shape[0], width - k), s.shape[0], dtype=idx.dtype)], 1)
+    return idx
+
+
+def visible_model(s, radius=0.1):
+    """Experiment (--visible-model, BENCHMARKS.md section 34): the model side's levels 0 and 1
+    cut to the points that the crop's instance shows under the true pose (within `radius` of an
+    instance level-1 crop point), their neighbourhoods rebuilt. The level-2 nodes and their
+    graph stay, and the center embedding keeps the whole model's center. Only training can do
+    this, since the pose is the answer: it asks whether matching fails because the model's
+    neighbourhoods hold surface that the scan cannot see. False when too little is visible."""
+    cfg = net_config()
+    T = s["gt_pose"].to(torch.float32)
+    m = s["model"]
+    inst = s["crop"]["points_1"][s["crop_inst_1"] > 0.5]
+    if inst.shape[0] == 0:
+        return False
+    seen = [torch.cdist(m[f"points_{l}"] @ T[:3, :3].T + T[:3, 3], inst).min(1).values < radius for l in (0, 1)]
+    if seen[0].sum() < 4 or seen[1].sum() < 2:
+        return False
+    p0, p1, p2 = m["points_0"][seen[0]], m["points_1"][seen[1]], m["points_2"]
+    r = [cfg["conv_radius"] * cfg["voxel_l0"] * 2**level for level in range(3)]
+    m.update(points_0=p0, points_1=p1, center=m["points_0"].mean(0, keepdim=True),
+             neighbors_0=radius_neighbors(p0, p0, r[0], cfg["neighbor_limits"][0]),
+             neighbors_1=radius_neighbors(p1, p1, r[1], cfg["neighbor_limits"][1]),
+             pool_1=radius_neighbors(p1, p0, r[0], cfg["pool_limits"][0]),
+             pool_2=radius_neighbors(p2, p1, r[1], cfg["pool_limits"][1]))
+    s["model_up_1"] = torch.cdist(p1, p2).argmin(1)
+    return True
+
+
+def load_match_sample(d, targets=True, visible=False):
+    """One crop with its targets; None where `visible` (the experiment) finds too little seen."""
     s = {"dir": d, "crop": load_branch(d, "crop", True), "model": load_branch(d, "model", True)}
     load_optional(s, d, ("crop_up_1", "model_up_1", "crop_inst_1", "crop_inst_2", "gt_pose"))
+    if visible and not visible_model(s):
+        return None
     if targets and "gt_pose" in s:
         build_targets(s, config.MATCH["targets"], config.MATCH["post"]["patch_k"])
     return s
@@ -195,6 +239,8 @@ def main():
     ap.add_argument("--limit", type=int, default=None, help="use only the first N training samples")
     ap.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda where available)")
     ap.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
+    ap.add_argument("--visible-model", action="store_true",
+                    help="experiment: the model side cut to what the scan shows (see visible_model)")
     a = ap.parse_args()
     device = pick_device(a.device)
     torch.set_num_threads(a.threads)
@@ -214,6 +260,7 @@ def main():
         with open(curve, "w", newline="") as f:
             csv.writer(f).writerow(FIELDS)
     acc = {}
+    skipped = set()  # samples the experiment left out
     t0 = time.time()
     net.train()
     while step < a.steps and not out_of_time(t0, a.minutes):
@@ -223,8 +270,10 @@ def main():
             while True:
                 have = {x["dir"] for x in train}
                 dirs = sample_dirs(train_root) if os.path.isdir(train_root) else []
-                fresh = [d for d in dirs[:a.limit] if d not in have]
-                train.extend(to_device(load_match_sample(d), device) for d in fresh)
+                fresh = [d for d in dirs[:a.limit] if d not in have and d not in skipped]
+                loaded = [load_match_sample(d, visible=a.visible_model) for d in fresh]
+                train.extend(to_device(x, device) for x in loaded if x is not None)
+                skipped.update(d for d, x in zip(fresh, loaded) if x is None)
                 if fresh:
                     print(f"{len(train)} training samples", flush=True)
                 if train:
@@ -244,8 +293,9 @@ def main():
         if step % tr["val_every"] == 0 or step == a.steps:
             if len(val) < tr["val_max"] and os.path.isdir(val_root):
                 have = {x["dir"] for x in val}
-                val.extend(to_device(load_match_sample(d), device)
-                           for d in sample_dirs(val_root)[:tr["val_max"]] if d not in have)
+                loaded = (load_match_sample(d, visible=a.visible_model)
+                          for d in sample_dirs(val_root)[:tr["val_max"]] if d not in have and d not in skipped)
+                val.extend(to_device(x, device) for x in loaded if x is not None)
             if val:
                 vals = validate(net, val)
                 print(f"step {step}: val ({vals['val_n']}) RE mean {vals['val_re']:.1f} median "
