@@ -18,6 +18,7 @@ use focusreg::learned::dataset::read_match_side;
 use focusreg::learned::match_inputs::MatchSide;
 use focusreg::learned::match_post::{MatchOutputs, Side, postprocess};
 use focusreg::learned::match_runtime::MatchNetwork;
+use focusreg::learned::match_views::{model_center, model_view_sides};
 use focusreg::learned::matcher::match_model_side;
 use focusreg::model::{PrepareParams, PreparedModel};
 
@@ -35,6 +36,15 @@ fn network() -> MatchNetwork {
 
 fn points(a: &[f32]) -> Vec<Point3<f32>> {
     a.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect()
+}
+
+/// The model's center in the golden model side's frame (read only by networks trained on views).
+fn golden_center() -> [f32; 3] {
+    let path = dir().join("model_center.npy");
+    if !path.exists() {
+        return [0.0; 3];
+    }
+    f32s(&dir(), "model_center.npy").data.try_into().expect("three values")
 }
 
 fn torch_outputs() -> MatchOutputs {
@@ -59,7 +69,28 @@ fn preprocessing_rebuilds_the_golden_inputs() {
     assert_eq!(rebuilt.up_1, crop.up_1);
     let mesh = read_mesh(&dir().join("model.stl"), &ReadOptions::default()).unwrap();
     let model = PreparedModel::prepare(&mesh, &PrepareParams::default()).unwrap();
-    let side = match_model_side(&model, &net).unwrap();
+    // A network trained on views was exported with a crop's view of the model (meta.json's
+    // model_view), otherwise with the whole model.
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir().join("meta.json")).unwrap()).unwrap();
+    let side = match meta["model_view"].as_u64() {
+        Some(k) => {
+            assert_eq!(
+                meta["model_views"].as_u64(),
+                Some(net.config.model_views as u64),
+                "views of the golden crop"
+            );
+            model_view_sides(&model, &net.config.inputs, net.config.model_views)[k as usize].clone().unwrap()
+        }
+        None => match_model_side(&model, &net).unwrap(),
+    };
+    if dir().join("model_center.npy").exists() {
+        assert_eq!(
+            model_center(&model).to_vec(),
+            f32s(&dir(), "model_center.npy").data,
+            "the model's center"
+        );
+    }
     let golden_model = read_match_side(&dir(), "model", 3).unwrap();
     assert_same_inputs(&side.inputs, &golden_model.inputs);
     assert_eq!(side.up_1, golden_model.up_1);
@@ -70,7 +101,7 @@ fn onnx_outputs_match_pytorch() {
     let net = network();
     let model_side = read_match_side(&dir(), "model", 3).unwrap();
     let crop = read_match_side(&dir(), "crop", 3).unwrap();
-    let mut features = net.model_features(&model_side).unwrap();
+    let mut features = net.model_features(&model_side, &golden_center()).unwrap();
     let (nodes, fine) = (f32s(&dir(), "out_model_nodes.npy"), f32s(&dir(), "out_model_fine.npy"));
     let (dn, df) = (max_abs_diff(&features.nodes, &nodes.data), max_abs_diff(&features.fine, &fine.data));
     assert!(dn <= 1e-4 && df <= 1e-4, "model branch differs: nodes {dn}, fine {df}");
@@ -135,7 +166,7 @@ fn stale_features_and_missing_weights_are_clear_errors() {
     let net = network();
     let model_side = read_match_side(&dir(), "model", 3).unwrap();
     let crop = read_match_side(&dir(), "crop", 3).unwrap();
-    let mut features = net.model_features(&model_side).unwrap();
+    let mut features = net.model_features(&model_side, &golden_center()).unwrap();
     features.network = "matchnet-00000000".into();
     assert!(matches!(net.proposal_outputs(&crop, &features), Err(LearnedError::StaleFeatures { .. })));
     let empty = tempfile::tempdir().unwrap();

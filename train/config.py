@@ -78,6 +78,10 @@ MATCH = {
         # it the crop's center embedding has no counterpart to match, and the model's node features
         # collapsed to one vector (median distance 0.016 between them after 790 steps).
         "model_center_embedding": True,
+        # The model side is one of this many views of the model (src/learned/match_views.rs): in
+        # training the view nearest the crop's camera, in serving every view, verification choosing.
+        # The whole model's neighbourhoods hold surface no scan shows (BENCHMARKS.md section 34).
+        "model_views": 16,
     },
     "targets": {
         # Circle positives: a crop instance node within this of a posed model node (half the node

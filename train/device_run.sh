@@ -30,6 +30,8 @@ ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 PACK="$ROOT/.device"
 DATA="${DATA:-$ROOT/train-data}"
 cmd=${1:?usage: device_run.sh pack | run OUT [MINUTES] | adopt DIR}
+# The model views the network is trained on (train/config.py MATCH network model_views).
+MODEL_VIEWS=$(cd "$ROOT/train" && python3 -c 'import config; print(config.MATCH["network"].get("model_views", 0))')
 
 if [ "$cmd" = pack ]; then
   (cd "$ROOT" && cargo build --release --bin focusreg -q)
@@ -60,7 +62,8 @@ if [ "$cmd" = adopt ]; then
   rm -rf "$DATA/adopt"
   "$ROOT/target/release/focusreg" synth --mesh "$DATA/objects/urdf955.obj" --out "$set" --scenes 1 \
     --seed 955000 --n-min 4 --n-max 20 --labels >/dev/null
-  "$ROOT/target/release/focusreg" train-match-data --set "$set" --out "$crops" --per-scene 1 >/dev/null
+  "$ROOT/target/release/focusreg" train-match-data --set "$set" --out "$crops" --per-scene 1 \
+    --model-views "$MODEL_VIEWS" >/dev/null
   sample=$(ls -d "$crops"/*/ | sed -n 1p)
   rm -rf "$GOLDEN_OUT"
   (cd "$ROOT/train" && "$PY" export_match.py --work "$DATA/match-run" --out "$MODELS_OUT" --golden "$GOLDEN_OUT" \
@@ -97,12 +100,13 @@ crops() {  # split id per-scene
   [ -f "$WORK/match/$split/.done-$id" ] && return 0
   "$BIN" synth --mesh "$PACK/objects/urdf$id.obj" --out "$set" --scenes "$SCENES" --seed $((1000 * 10#$id)) \
     --res $RES --n-min 4 --n-max 20 --labels >/dev/null 2>&1 || { echo "synth failed for urdf$id"; return 0; }
-  "$BIN" train-match-data --set "$set" --out "$WORK/match/$split" --per-scene "$per" >/dev/null 2>&1 \
+  "$BIN" train-match-data --set "$set" --out "$WORK/match/$split" --per-scene "$per" --model-views "$MODEL_VIEWS" \
+    >/dev/null 2>&1 \
     || echo "crops failed for urdf$id"
   touch "$WORK/match/$split/.done-$id"
 }
 export -f crops
-export BIN PACK WORK SCENES RES
+export BIN PACK WORK SCENES RES MODEL_VIEWS
 mkdir -p "$WORK/match/train" "$WORK/match/val"
 seq -f '%03g' 950 $((950 + NV - 1)) | xargs -P "$JOBS" -I{} bash -c 'crops val {} 4'
 seq -f '%03g' 0 $((NT - 1)) | xargs -P "$JOBS" -I{} bash -c 'crops train {} 3'

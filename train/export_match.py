@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 import config
-from matchnet import (BRANCH_INPUTS, MODEL_BRANCH_INPUTS, MODEL_GRAPH_INPUTS, OUTPUTS, PROPOSAL_INPUTS, MatchNet,
-                      ModelBranch, ProposalBranch, net_config)
+from matchnet import (BRANCH_INPUTS, MODEL_GRAPH_INPUTS, OUTPUTS, PROPOSAL_INPUTS, MatchNet, ModelBranch,
+                      ProposalBranch, model_branch_inputs, net_config)
 from postprocess_match import run as postprocess_run
 from train_match import load_match_sample
 
@@ -27,7 +27,7 @@ LEVEL = {"points_0": 0, "points_1": 1, "points_2": 2, "neighbors_0": 0, "neighbo
 
 
 def model_args(s):
-    return tuple(s["model"][k] for k in MODEL_BRANCH_INPUTS)
+    return tuple(s["model"]["center" if k == "model_center" else k] for k in model_branch_inputs(net_config()))
 
 
 def proposal_args(s, model_nodes, model_fine):
@@ -38,9 +38,10 @@ def proposal_args(s, model_nodes, model_fine):
 def export(net, s, out):
     mb, pb = ModelBranch(net).eval(), ProposalBranch(net).eval()
     margs = model_args(s)
-    axes = {k: {0: f"m{LEVEL[k]}"} for k in MODEL_BRANCH_INPUTS}
+    names = model_branch_inputs(net_config())
+    axes = {k: {0: f"m{LEVEL[k]}"} for k in names if k in LEVEL}
     axes.update({"model_nodes": {0: "m2"}, "model_fine": {0: "m1"}})
-    torch.onnx.export(mb, margs, os.path.join(out, "match_model_branch.onnx"), input_names=MODEL_BRANCH_INPUTS,
+    torch.onnx.export(mb, margs, os.path.join(out, "match_model_branch.onnx"), input_names=names,
                       output_names=["model_nodes", "model_fine"], dynamic_axes=axes, opset_version=17,
                       dynamo=False)
     with torch.no_grad():
@@ -103,6 +104,8 @@ def report_invariance(net, s, reference):
         rot = random_rotation(seed)
         for level in range(3):
             turned[side][f"points_{level}"] = s[side][f"points_{level}"] @ rot.T
+        if "center" in s[side]:
+            turned[side]["center"] = s[side]["center"] @ rot.T
     nodes, fine = net.model_branch(turned["model"])
     outs = net.proposal_branch(turned["crop"], turned["crop_up_1"], turned["model"], turned["model_up_1"], nodes, fine)
     for k, v in zip(OUTPUTS, outs):
@@ -140,6 +143,7 @@ def main():
     meta = dict(config.PREPROCESS)
     meta["format_version"] = 1
     meta["c_fine"] = config.MATCH["network"]["c_fine"]  # width of the point-matching features
+    meta["model_views"] = config.MATCH["network"].get("model_views", 0)  # 0: the whole model
     meta["network"] = config.MATCH["network"]
     meta["matching"] = {"alpha": alpha, **post}
     meta["training"] = {**config.MATCH["train"], "steps": ck["step"], "targets": config.MATCH["targets"]}
@@ -172,8 +176,8 @@ def main():
     graph_inputs = [i.name for i in ps.get_inputs()]
     assert graph_inputs == PROPOSAL_INPUTS, f"proposal graph inputs {graph_inputs}"
     graph_inputs = [i.name for i in ms.get_inputs()]
-    assert graph_inputs == MODEL_BRANCH_INPUTS, f"model graph inputs {graph_inputs}"
-    m_nodes, m_fine = ms.run(None, {k: v.numpy() for k, v in zip(MODEL_BRANCH_INPUTS, model_args(s))})
+    assert graph_inputs == model_branch_inputs(cfg), f"model graph inputs {graph_inputs}"
+    m_nodes, m_fine = ms.run(None, {k: v.numpy() for k, v in zip(model_branch_inputs(cfg), model_args(s))})
     feeds = {k: (v.numpy() if hasattr(v, "numpy") else v)
              for k, v in zip(PROPOSAL_INPUTS, proposal_args(s, torch.from_numpy(m_nodes), torch.from_numpy(m_fine)))}
     o = dict(zip(OUTPUTS, ps.run(None, feeds)))

@@ -139,6 +139,12 @@ class MatchNet(nn.Module):
 BRANCH_INPUTS = ["points_0", "points_1", "points_2", "neighbors_0", "neighbors_1", "neighbors_2", "pool_1", "pool_2",
                  "knn", "dist", "angle"]
 MODEL_BRANCH_INPUTS = BRANCH_INPUTS[:8]  # points_0..2, neighbors_0..2, pool_1..2
+
+
+def model_branch_inputs(cfg):
+    """The model graph's inputs: with views (config model_views > 0) also the model's center, since a
+    view's points have another mean."""
+    return MODEL_BRANCH_INPUTS + (["model_center"] if cfg.get("model_views", 0) > 0 else [])
 MODEL_GRAPH_INPUTS = ["points_2", "knn", "dist", "angle", "geodesic"]
 OUTPUTS = ["inst_logit", "overlap_logit", "crop_node_feat", "model_node_feat", "crop_fine_feat", "model_fine_feat"]
 
@@ -153,9 +159,12 @@ class ModelBranch(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, points_0, points_1, points_2, neighbors_0, neighbors_1, neighbors_2, pool_1, pool_2):
+    def forward(self, points_0, points_1, points_2, neighbors_0, neighbors_1, neighbors_2, pool_1, pool_2,
+                model_center=None):
         b = dict(points_0=points_0, points_1=points_1, points_2=points_2, neighbors_0=neighbors_0,
                  neighbors_1=neighbors_1, neighbors_2=neighbors_2, pool_1=pool_1, pool_2=pool_2)
+        if model_center is not None:
+            b["center"] = model_center
         return self.net.model_branch(b)
 
 

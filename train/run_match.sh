@@ -9,8 +9,9 @@
 set -euo pipefail
 . "$(dirname "$0")/env.sh"
 [ -d "$DATA/sets/train" ] || FOCUSREG_BIN="$BIN" "$ROOT/train/build_data.sh" "$DATA" 0 400 950 30
-"$BIN" train-match-data --set "$DATA/sets/train" --out "$DATA/match/train" --per-scene 3
-"$BIN" train-match-data --set "$DATA/sets/val" --out "$DATA/match/val" --per-scene 4
+VIEWS=$(cd "$ROOT/train" && python3 -c 'import config; print(config.MATCH["network"].get("model_views", 0))')
+"$BIN" train-match-data --set "$DATA/sets/train" --out "$DATA/match/train" --per-scene 3 --model-views "$VIEWS"
+"$BIN" train-match-data --set "$DATA/sets/val" --out "$DATA/match/val" --per-scene 4 --model-views "$VIEWS"
 "$VENV/bin/python" "$ROOT/train/train_match.py" --data "$DATA/match" --work "$DATA/match-run" \
   --steps "${STEPS:-12000}"
 # Golden parity sample: a small crop of a validation object (never trained on).

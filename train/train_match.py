@@ -137,6 +137,9 @@ def load_match_sample(d, targets=True, visible=False):
     """One crop with its targets; None where `visible` (the experiment) finds too little seen."""
     s = {"dir": d, "crop": load_branch(d, "crop", True), "model": load_branch(d, "model", True)}
     load_optional(s, d, ("crop_up_1", "model_up_1", "crop_inst_1", "crop_inst_2", "gt_pose"))
+    if os.path.exists(os.path.join(d, "model_center.npy")):
+        # The model's center in the model side's frame: a view's points have another mean.
+        s["model"]["center"] = torch.from_numpy(np.load(os.path.join(d, "model_center.npy")))
     if visible and not visible_model(s):
         return None
     if targets and "gt_pose" in s:
@@ -239,6 +242,8 @@ def main():
     ap.add_argument("--limit", type=int, default=None, help="use only the first N training samples")
     ap.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda where available)")
     ap.add_argument("--minutes", type=float, default=None, help="stop (with a checkpoint) after this long")
+    ap.add_argument("--init", default=None,
+                    help="a checkpoint whose weights start a new run (no last.pt in --work yet): a fine-tune")
     ap.add_argument("--visible-model", action="store_true",
                     help="experiment: the model side cut to what the scan shows (see visible_model)")
     a = ap.parse_args()
@@ -254,6 +259,9 @@ def main():
     net = MatchNet(cfg).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=tr["lr"], weight_decay=tr["weight_decay"])
     ckpt_path = os.path.join(a.work, "last.pt")
+    if a.init and not os.path.exists(ckpt_path):
+        net.load_state_dict(torch.load(a.init, weights_only=False, map_location="cpu")["net"])
+        print(f"weights from {a.init}; a new schedule from step 0")
     step, order = resume(ckpt_path, net, opt)
     curve = os.path.join(a.work, "training_curve.csv")
     if not os.path.exists(curve):

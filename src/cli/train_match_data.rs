@@ -28,6 +28,7 @@ use focusreg::learned::dataset::{write_match_side, write_match_targets};
 use focusreg::learned::focuser::to_diameters;
 use focusreg::learned::match_inputs::{MatchSide, crop_frame};
 use focusreg::learned::match_targets::match_targets;
+use focusreg::learned::match_views::{model_center, model_view_sides, nearest_view};
 use focusreg::learned::npy::Array;
 use focusreg::model::{PrepareParams, PreparedModel};
 use focusreg::scene::prepare_scene;
@@ -51,6 +52,10 @@ pub struct Args {
     pub min_points: usize,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// The model side of each crop is the one of this many views of the model
+    /// (`learned::match_views`) nearest the crop's camera; 0: the whole model.
+    #[arg(long, default_value_t = 0)]
+    pub model_views: usize,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -63,7 +68,8 @@ pub fn run(args: Args) -> Result<()> {
     let jitter = Normal::new(0.0, args.jitter.max(0.0)).context("jitter")?;
     for set_dir in &args.sets {
         let set = BenchSet::open(set_dir)?;
-        let mut models: BTreeMap<String, (PreparedModel, MatchSide)> = BTreeMap::new();
+        let mut models: BTreeMap<String, (PreparedModel, MatchSide, Vec<Option<MatchSide>>)> =
+            BTreeMap::new();
         for (scene_no, entry) in set.scenes.iter().enumerate() {
             let labels_path = entry.dir.join("labels.bin");
             if !labels_path.exists() {
@@ -81,9 +87,10 @@ pub fn run(args: Args) -> Result<()> {
                     .with_context(|| format!("preparing {object}"))?;
                 let side = MatchSide::build(&to_diameters(&model.samples.points, model.diameter), &cfg)
                     .context("empty model")?;
-                models.insert(object.to_string(), (model, side));
+                let views = model_view_sides(&model, &cfg, args.model_views);
+                models.insert(object.to_string(), (model, side, views));
             }
-            let (model, model_side) = &models[object];
+            let (model, whole_model, views) = &models[object];
             let scan = read_cloud(&entry.cloud_path(), &read)?;
             let labels = read_labels(&labels_path, scan.len())?;
             let Ok(scene) = prepare_scene(&scan, model, true, Deadline::NONE) else { continue };
@@ -122,6 +129,17 @@ pub fn run(args: Args) -> Result<()> {
                 let crop = crop_frame(&pts, &center, model.diameter);
                 let Some(side) = MatchSide::build(&crop, &cfg) else { continue };
                 let targets = match_targets(&crop, &on, &side, &pose, &center, model.diameter);
+                // The camera sits at the scan's origin: its direction from the part, in the
+                // model's frame, picks the view.
+                let view = (!views.is_empty()).then(|| {
+                    let toward = pose.rotation.inverse() * -(pose * model.center).coords;
+                    nearest_view(views, &toward)
+                });
+                let model_side = match view {
+                    Some(Some(k)) => views[k].as_ref().expect("a present view"),
+                    Some(None) => continue, // no view shows enough of the part
+                    None => whole_model,
+                };
                 let dir = args.out.join(format!("{prefix}__{k}"));
                 std::fs::create_dir_all(&dir)?;
                 write_match_side(&dir, "crop", &side)?;
@@ -130,6 +148,7 @@ pub fn run(args: Args) -> Result<()> {
                     .write(&dir.join("crop_source.npy"))?;
                 write_match_side(&dir, "model", model_side)?;
                 write_match_targets(&dir, &targets)?;
+                Array::new(vec![1, 3], model_center(model).to_vec()).write(&dir.join("model_center.npy"))?;
                 std::fs::write(
                     dir.join("meta.json"),
                     serde_json::to_vec_pretty(&serde_json::json!({
@@ -137,6 +156,7 @@ pub fn run(args: Args) -> Result<()> {
                         "diameter_m": model.diameter, "jitter": error.as_slice(),
                         "crop_points": side.inputs.levels.iter().map(|l| l.len()).collect::<Vec<_>>(),
                         "model_points": model_side.inputs.levels.iter().map(|l| l.len()).collect::<Vec<_>>(),
+                        "model_view": view.flatten(), "model_views": args.model_views,
                     }))?,
                 )?;
                 k += 1;

@@ -14,6 +14,7 @@ use super::config::FocusNetConfig;
 use super::feature_cache::{CachedBranch, FeatureCache};
 use super::match_inputs::MatchSide;
 use super::match_post::{MatchOutputs, MatchPostParams};
+use super::match_views::model_center;
 use super::runtime::{
     LearnedError, SessionPool, branch_values, ensure_same_network, extract, flat_points, load_graphs, view,
 };
@@ -28,6 +29,10 @@ pub struct MatchNetConfig {
     pub matching: MatchPostParams,
     /// Width of the point-matching features (the superpoint features are `inputs.d_model`).
     pub c_fine: usize,
+    /// The model side is this many views of the model ([`super::match_views`]), each matched
+    /// against every proposal; 0: the whole model, one side (networks trained before views).
+    #[serde(default)]
+    pub model_views: usize,
 }
 
 /// What the model branch computes once per CAD model, with the model-side inputs the
@@ -61,6 +66,13 @@ impl MatchModelFeatures {
     }
 }
 
+/// The model branch's output for every side of one model: one entry for the whole model, or
+/// one per view that shows enough of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MatchModelViews {
+    pub sides: Vec<MatchModelFeatures>,
+}
+
 /// The shipped matching network: both graphs, their settings, and the model branch's output
 /// for every model it has seen.
 pub struct MatchNetwork {
@@ -69,7 +81,7 @@ pub struct MatchNetwork {
     pub id: String,
     model_branch: SessionPool,
     proposal_branch: SessionPool,
-    features: FeatureCache<MatchModelFeatures>,
+    features: FeatureCache<MatchModelViews>,
 }
 
 /// An output: shape and values.
@@ -101,20 +113,32 @@ impl MatchNetwork {
         Ok(Self { config: g.config, id: g.id, model_branch: g.first, proposal_branch: g.second, features })
     }
 
-    /// The model branch's features of `model`: cached, or computed now.
-    pub fn features_of(&self, model: &PreparedModel) -> Result<Arc<MatchModelFeatures>, LearnedError> {
+    /// The model branch's features of every side of `model`: cached, or computed now.
+    pub fn features_of(&self, model: &PreparedModel) -> Result<Arc<MatchModelViews>, LearnedError> {
         self.features.get_or_compute(model, || {
-            let side = super::matcher::match_model_side(model, self)
-                .ok_or_else(|| LearnedError::Inference("the model has no surface samples".into()))?;
-            self.model_features(&side)
+            let center = model_center(model);
+            let sides = super::matcher::match_model_sides(model, self)
+                .iter()
+                .map(|side| self.model_features(side, &center))
+                .collect::<Result<Vec<_>, _>>()?;
+            if sides.is_empty() {
+                return Err(LearnedError::Inference("the model has no surface samples".into()));
+            }
+            Ok(MatchModelViews { sides })
         })
     }
 
-    /// Runs the model branch on a model side (see [`MatchSide::build`]).
-    pub fn model_features(&self, side: &MatchSide) -> Result<MatchModelFeatures, LearnedError> {
+    /// Runs the model branch on a model side (see [`MatchSide::build`]); `center` is the
+    /// model's center in that side's frame (read by networks trained on views).
+    pub fn model_features(
+        &self,
+        side: &MatchSide,
+        center: &[f32; 3],
+    ) -> Result<MatchModelFeatures, LearnedError> {
         let inp = &side.inputs;
         let points = flat_points(inp);
-        let values = branch_values(inp, &points)?;
+        let mut values = branch_values(inp, &points)?;
+        values.push(("model_center", view(&[1, 3], center)?));
         let mut out = self.model_branch.with(|s| run_named(s, values, &["model_nodes", "model_fine"]))?;
         let (fine, nodes) = (out.pop().expect("two outputs").1, out.pop().expect("two outputs").1);
         let (m1, m2) = (inp.levels[1].len(), inp.nodes().len());
@@ -210,17 +234,17 @@ impl MatchNetwork {
 }
 
 impl CachedBranch for MatchNetwork {
-    type Features = MatchModelFeatures;
+    type Features = MatchModelViews;
 
     fn id(&self) -> &str {
         &self.id
     }
 
-    fn cache(&self) -> &FeatureCache<MatchModelFeatures> {
+    fn cache(&self) -> &FeatureCache<MatchModelViews> {
         &self.features
     }
 
-    fn features_of(&self, model: &PreparedModel) -> Result<Arc<MatchModelFeatures>, LearnedError> {
+    fn features_of(&self, model: &PreparedModel) -> Result<Arc<MatchModelViews>, LearnedError> {
         MatchNetwork::features_of(self, model)
     }
 }

@@ -9,7 +9,8 @@ use nalgebra::{Point3, Translation3};
 use super::focuser::to_diameters;
 use super::match_inputs::{MatchSide, crop_frame};
 use super::match_post::{MatchOutputs, MatchResult, Side, postprocess};
-use super::match_runtime::{MatchModelFeatures, MatchNetwork};
+use super::match_runtime::{MatchModelFeatures, MatchModelViews, MatchNetwork};
+use super::match_views::model_view_sides;
 use super::runtime::LearnedError;
 use crate::deadline::Deadline;
 use crate::focus::proposal::Proposal;
@@ -25,6 +26,15 @@ pub fn match_model_side(model: &PreparedModel, net: &MatchNetwork) -> Option<Mat
     MatchSide::build(&to_diameters(&model.samples.points, model.diameter), &net.config.inputs)
 }
 
+/// Every model side the network matches a proposal against: the whole model, or its views
+/// where the network was trained on views (`model_views` in its config).
+pub fn match_model_sides(model: &PreparedModel, net: &MatchNetwork) -> Vec<MatchSide> {
+    match net.config.model_views {
+        0 => match_model_side(model, net).into_iter().collect(),
+        n => model_view_sides(model, &net.config.inputs, n).into_iter().flatten().collect(),
+    }
+}
+
 /// A pose of the network's frames (model diameters -> crop diameters around `center`) in
 /// metres: x_cam = d (R x_m / d + t) + c = R x_m + (d t + c).
 pub fn to_metres(pose: &Pose, center: &Point3<f64>, diameter: f64) -> Pose {
@@ -32,19 +42,43 @@ pub fn to_metres(pose: &Pose, center: &Point3<f64>, diameter: f64) -> Pose {
     Pose::from_parts(Translation3::from(t), pose.rotation)
 }
 
-/// The network's outputs for one proposal, with the crop side they were computed on.
+/// The network's outputs for one proposal against each model side.
+struct NetworkRun {
+    /// The crop side the outputs were computed on.
+    crop: MatchSide,
+    /// One per entry of `features.sides`.
+    outputs: Vec<MatchOutputs>,
+    features: Arc<MatchModelViews>,
+}
+
 fn run_network(
     net: &MatchNetwork,
     scene: &SceneData,
     proposal: &Proposal,
     model: &PreparedModel,
-) -> Result<Option<(MatchSide, MatchOutputs, Arc<MatchModelFeatures>)>, LearnedError> {
+) -> Result<Option<NetworkRun>, LearnedError> {
     let features = net.features_of(model)?;
     let pts: Vec<Point3<f32>> = proposal.fine.iter().map(|&i| scene.fine.points[i]).collect();
     let crop = crop_frame(&pts, &proposal.center.position, model.diameter);
     let Some(side) = MatchSide::build(&crop, &net.config.inputs) else { return Ok(None) };
-    let out = net.proposal_outputs(&side, &features)?;
-    Ok(Some((side, out, features)))
+    let outputs =
+        features.sides.iter().map(|f| net.proposal_outputs(&side, f)).collect::<Result<Vec<_>, _>>()?;
+    Ok(Some(NetworkRun { crop: side, outputs, features }))
+}
+
+/// The post-processing of one side's outputs.
+fn post(net: &MatchNetwork, crop: &MatchSide, out: &MatchOutputs, model: &MatchModelFeatures) -> MatchResult {
+    let cfg = &net.config;
+    let model_points: Vec<Point3<f32>> =
+        model.points_1.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+    postprocess(
+        out,
+        &Side { points_1: crop.level(1), up_1: &crop.up_1 },
+        &Side { points_1: &model_points, up_1: &model.up_1 },
+        cfg.inputs.d_model,
+        cfg.c_fine,
+        &cfg.matching,
+    )
 }
 
 /// A hybrid of the two matchers: the network's instance mask selects the proposal points
@@ -70,8 +104,16 @@ impl MaskedPairMatcher {
         proposal: &Proposal,
         model: &PreparedModel,
     ) -> Result<Option<Vec<usize>>, LearnedError> {
-        let Some((side, out, _)) = run_network(&self.net, scene, proposal, model)? else { return Ok(None) };
-        let nodes = KdIndex::new(side.inputs.nodes());
+        let Some(run) = run_network(&self.net, scene, proposal, model)? else { return Ok(None) };
+        // The crop's instance mask as the model side that matches it best sees it.
+        let best = (0..run.outputs.len()).max_by_key(|&k| {
+            (
+                post(&self.net, &run.crop, &run.outputs[k], &run.features.sides[k]).inliers,
+                std::cmp::Reverse(k),
+            )
+        });
+        let Some(out) = best.map(|k| &run.outputs[k]) else { return Ok(None) };
+        let nodes = KdIndex::new(run.crop.inputs.nodes());
         let threshold = self.net.config.matching.mask_logit;
         let pts: Vec<Point3<f32>> = proposal.coarse.iter().map(|&i| scene.coarse.points[i]).collect();
         let crop = crop_frame(&pts, &proposal.center.position, model.diameter);
@@ -120,47 +162,47 @@ impl LearnedMatcher {
         Self { net }
     }
 
-    /// The network's result for one proposal in its own frames, and the crop center.
+    /// The network's result for one proposal against each model side, in its own frames.
     pub fn try_match_raw(
         &self,
         scene: &SceneData,
         proposal: &Proposal,
         model: &PreparedModel,
-    ) -> Result<Option<MatchResult>, LearnedError> {
-        let cfg = &self.net.config;
-        let Some((side, out, features)) = run_network(&self.net, scene, proposal, model)? else {
-            return Ok(None);
-        };
-        let model_points: Vec<Point3<f32>> =
-            features.points_1.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
-        Ok(Some(postprocess(
-            &out,
-            &Side { points_1: side.level(1), up_1: &side.up_1 },
-            &Side { points_1: &model_points, up_1: &features.up_1 },
-            cfg.inputs.d_model,
-            cfg.c_fine,
-            &cfg.matching,
-        )))
+    ) -> Result<Vec<MatchResult>, LearnedError> {
+        let Some(run) = run_network(&self.net, scene, proposal, model)? else { return Ok(Vec::new()) };
+        Ok(run
+            .outputs
+            .iter()
+            .zip(&run.features.sides)
+            .map(|(out, f)| post(&self.net, &run.crop, out, f))
+            .collect())
     }
 
-    /// Hypotheses in metres (model -> camera), best first.
+    /// Hypotheses in metres (model -> camera), best first: each side's, ranked by its
+    /// inliers, at most as many as one side gives.
     pub fn try_match(
         &self,
         scene: &SceneData,
         proposal: &Proposal,
         model: &PreparedModel,
     ) -> Result<Vec<Hypothesis>, LearnedError> {
-        let Some(r) = self.try_match_raw(scene, proposal, model)? else { return Ok(Vec::new()) };
-        let n = r.hypotheses.len();
-        Ok(r.hypotheses
+        let results = self.try_match_raw(scene, proposal, model)?;
+        let keep = results.iter().map(|r| r.hypotheses.len()).max().unwrap_or(0);
+        let mut out: Vec<Hypothesis> = results
             .iter()
-            .enumerate()
-            .map(|(k, h)| Hypothesis {
-                pose: to_metres(h, &proposal.center.position, model.diameter),
-                // Ranked by the post-processing; the verification scores them afterwards.
-                score: (r.inliers as f64) * (n - k) as f64 / n as f64,
+            .flat_map(|r| {
+                let n = r.hypotheses.len();
+                r.hypotheses.iter().enumerate().map(move |(k, h)| Hypothesis {
+                    pose: to_metres(h, &proposal.center.position, model.diameter),
+                    // Ranked by the post-processing; the verification scores them afterwards.
+                    score: (r.inliers as f64) * (n - k) as f64 / n as f64,
+                })
             })
-            .collect())
+            .collect();
+        // Stable: equal scores keep the sides' order.
+        out.sort_by(|a, b| b.score.total_cmp(&a.score));
+        out.truncate(keep);
+        Ok(out)
     }
 }
 

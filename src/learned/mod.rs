@@ -9,7 +9,8 @@
 //!
 //! Learned matching works per proposal: [`match_inputs`] builds the crop's inputs in the crop
 //! frame, [`match_runtime`] runs the proposal graph against the model branch stored with the
-//! model, [`match_post`] masks, matches (Sinkhorn) and solves local-to-global poses, and
+//! model (the whole model, or each of its [`match_views`] for a network trained on views),
+//! [`match_post`] masks, matches (Sinkhorn) and solves local-to-global poses, and
 //! [`matcher`] hands the hypotheses to the pipeline's refinement and verification.
 //!
 //! Training is tooling (`train/`, PyTorch): it reads samples written by [`dataset`] and ships
@@ -24,6 +25,7 @@ pub mod match_inputs;
 pub mod match_post;
 pub mod match_runtime;
 pub mod match_targets;
+pub mod match_views;
 pub mod matcher;
 pub mod npy;
 pub mod runtime;
