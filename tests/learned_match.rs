@@ -2,7 +2,7 @@
 //! (`tests/data/match_golden`, made by `train/export_match.py` from a `focusreg train-match-data`
 //! crop of a validation object, outside the training objects):
 //! - the Rust pre-processing rebuilds the golden crop and model inputs;
-//! - ONNX Runtime from Rust reproduces the PyTorch outputs of both graphs within 1e-4;
+//! - ONNX Runtime from Rust reproduces the PyTorch outputs of the three graphs within 1e-4;
 //! - the Rust post-processing (masks, coarse matching, Sinkhorn, local-to-global) gives the
 //!   Python correspondences and poses.
 //!
@@ -105,10 +105,19 @@ fn onnx_outputs_match_pytorch() {
     let (nodes, fine) = (f32s(&dir(), "out_model_nodes.npy"), f32s(&dir(), "out_model_fine.npy"));
     let (dn, df) = (max_abs_diff(&features.nodes, &nodes.data), max_abs_diff(&features.fine, &fine.data));
     assert!(dn <= 1e-4 && df <= 1e-4, "model branch differs: nodes {dn}, fine {df}");
-    // The proposal branch on the golden model features, so that its error is its own.
+    let mut crop_features = net.crop_features(&crop).unwrap();
+    let (crop_nodes, crop_fine) = (f32s(&dir(), "out_crop_nodes.npy"), f32s(&dir(), "out_crop_fine.npy"));
+    let (dn, df) = (
+        max_abs_diff(&crop_features.nodes, &crop_nodes.data),
+        max_abs_diff(&crop_features.fine, &crop_fine.data),
+    );
+    assert!(dn <= 1e-4 && df <= 1e-4, "crop branch differs: nodes {dn}, fine {df}");
+    // The proposal branch on the golden features of both sides, so that its error is its own.
     features.nodes = nodes.data;
     features.fine = fine.data;
-    let out = net.proposal_outputs(&crop, &features).unwrap();
+    crop_features.nodes = crop_nodes.data;
+    crop_features.fine = crop_fine.data;
+    let out = net.proposal_outputs(&crop, &crop_features, &features).unwrap();
     let want = torch_outputs();
     for (name, a, b) in [
         ("inst_logit", &out.inst_logit, &want.inst_logit),
@@ -168,7 +177,11 @@ fn stale_features_and_missing_weights_are_clear_errors() {
     let crop = read_match_side(&dir(), "crop", 3).unwrap();
     let mut features = net.model_features(&model_side, &golden_center()).unwrap();
     features.network = "matchnet-00000000".into();
-    assert!(matches!(net.proposal_outputs(&crop, &features), Err(LearnedError::StaleFeatures { .. })));
+    let crop_features = net.crop_features(&crop).unwrap();
+    assert!(matches!(
+        net.proposal_outputs(&crop, &crop_features, &features),
+        Err(LearnedError::StaleFeatures { .. })
+    ));
     let empty = tempfile::tempdir().unwrap();
     assert!(matches!(MatchNetwork::load(empty.path(), 1, 1), Err(LearnedError::Weights { .. })));
 }

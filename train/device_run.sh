@@ -13,7 +13,7 @@
 # `run` builds the crops on every core (one `focusreg synth` + `train-match-data` per object, in
 # parallel), trains with `--device auto` (the GPU where torch sees one) for MINUTES (default 6),
 # exports to OUT/match (the ONNX graphs, config.json and the curve of models/match/) and copies
-# the checkpoint to OUT: seven files, within what the device tool brings back. It uses the
+# the checkpoint to OUT: eight files, within what the device tool brings back. It uses the
 # machine's own python3 with torch, onnx and onnxruntime (the accelerator image has them); no
 # downloads. Sizes come from the environment: TRAIN_OBJECTS (default 400) and VAL_OBJECTS (30)
 # objects, SCENES per object (2), STEPS (the schedule's total; a run stops at MINUTES and the

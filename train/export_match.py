@@ -1,5 +1,5 @@
-"""Exports the trained matching network to ONNX (match_model_branch.onnx per CAD model,
-match_proposal_branch.onnx per proposal), writes OUT/{config.json, training_curve.csv,
+"""Exports the trained matching network to ONNX (match_model_branch.onnx per CAD model or view,
+match_crop_branch.onnx per proposal, match_proposal_branch.onnx per proposal and model side), writes OUT/{config.json, training_curve.csv,
 training_curve.png}, and the golden parity data: the sample's inputs, the torch outputs
 (out_<name>.npy) and the reference post-processing results (pp_corr.npy, pp_pose.npy, pp_hyps.npy).
 
@@ -17,26 +17,31 @@ import numpy as np
 import torch
 
 import config
-from matchnet import (BRANCH_INPUTS, MODEL_GRAPH_INPUTS, OUTPUTS, PROPOSAL_INPUTS, MatchNet, ModelBranch,
-                      ProposalBranch, model_branch_inputs, net_config)
+from matchnet import (CROP_GRAPH_INPUTS, MODEL_BRANCH_INPUTS, MODEL_GRAPH_INPUTS, OUTPUTS, PROPOSAL_INPUTS,
+                      CropBranch, MatchNet, ModelBranch, ProposalBranch, model_branch_inputs, net_config)
 from postprocess_match import run as postprocess_run
 from train_match import load_match_sample
 
 LEVEL = {"points_0": 0, "points_1": 1, "points_2": 2, "neighbors_0": 0, "neighbors_1": 1, "neighbors_2": 2,
-         "pool_1": 1, "pool_2": 2, "knn": 2, "dist": 2, "angle": 2, "geodesic": 2, "up_1": 1}
+         "pool_1": 1, "pool_2": 2, "knn": 2, "dist": 2, "angle": 2, "geodesic": 2, "up_1": 1, "crop_up_1": 1,
+         "crop_nodes": 2, "crop_fine": 1}
 
 
 def model_args(s):
     return tuple(s["model"]["center" if k == "model_center" else k] for k in model_branch_inputs(net_config()))
 
 
-def proposal_args(s, model_nodes, model_fine):
-    return (tuple(s["crop"][k] for k in BRANCH_INPUTS + ["geodesic"]) + (s["crop_up_1"],) +
+def crop_args(s):
+    return tuple(s["crop"][k] for k in MODEL_BRANCH_INPUTS)
+
+
+def proposal_args(s, crop_nodes, crop_fine, model_nodes, model_fine):
+    return (tuple(s["crop"][k] for k in CROP_GRAPH_INPUTS) + (s["crop_up_1"], crop_nodes, crop_fine) +
             tuple(s["model"][k] for k in MODEL_GRAPH_INPUTS) + (s["model_up_1"], model_nodes, model_fine))
 
 
 def export(net, s, out):
-    mb, pb = ModelBranch(net).eval(), ProposalBranch(net).eval()
+    mb, cb, pb = ModelBranch(net).eval(), CropBranch(net).eval(), ProposalBranch(net).eval()
     margs = model_args(s)
     names = model_branch_inputs(net_config())
     axes = {k: {0: f"m{LEVEL[k]}"} for k in names if k in LEVEL}
@@ -46,13 +51,19 @@ def export(net, s, out):
                       dynamo=False)
     with torch.no_grad():
         nodes, fine = mb(*margs)
-    axes = {k: {0: f"n{LEVEL[k]}"} for k in BRANCH_INPUTS + ["geodesic"]}
-    axes["crop_up_1"] = {0: "n1"}
+    axes = {k: {0: f"n{LEVEL[k]}"} for k in MODEL_BRANCH_INPUTS}
+    axes.update({"crop_nodes": {0: "n2"}, "crop_fine": {0: "n1"}})
+    torch.onnx.export(cb, crop_args(s), os.path.join(out, "match_crop_branch.onnx"), input_names=MODEL_BRANCH_INPUTS,
+                      output_names=["crop_nodes", "crop_fine"], dynamic_axes=axes, opset_version=17, dynamo=False)
+    with torch.no_grad():
+        crop_nodes, crop_fine = cb(*crop_args(s))
+    axes = {k: {0: f"n{LEVEL[k]}"} for k in CROP_GRAPH_INPUTS + ["crop_up_1", "crop_nodes", "crop_fine"]}
     axes.update({f"model_{k}": {0: "m2"} for k in MODEL_GRAPH_INPUTS})
     axes.update({"model_up_1": {0: "m1"}, "model_nodes": {0: "m2"}, "model_fine": {0: "m1"}})
     axes.update({"inst_logit": {0: "n2"}, "overlap_logit": {0: "m2"}, "crop_node_feat": {0: "n2"},
                  "model_node_feat": {0: "m2"}, "crop_fine_feat": {0: "n1"}, "model_fine_feat": {0: "m1"}})
-    torch.onnx.export(pb, proposal_args(s, nodes, fine), os.path.join(out, "match_proposal_branch.onnx"),
+    torch.onnx.export(pb, proposal_args(s, crop_nodes, crop_fine, nodes, fine),
+                      os.path.join(out, "match_proposal_branch.onnx"),
                       input_names=PROPOSAL_INPUTS, output_names=OUTPUTS, dynamic_axes=axes, opset_version=17,
                       dynamo=False)
 
@@ -154,7 +165,9 @@ def main():
     with torch.no_grad():
         nodes, fine = net.model_branch(s["model"])
         outs = net.proposal_branch(s["crop"], s["crop_up_1"], s["model"], s["model_up_1"], nodes, fine)
-    torch_out = {"model_nodes": nodes.numpy(), "model_fine": fine.numpy(),
+        crop_nodes, crop_fine = net.crop_branch(s["crop"])
+    torch_out = {"model_nodes": nodes.numpy(), "model_fine": fine.numpy(), "crop_nodes": crop_nodes.numpy(),
+                 "crop_fine": crop_fine.numpy(),
                  **{k: v.numpy() for k, v in zip(OUTPUTS, outs)}}
     for k, v in torch_out.items():
         np.save(os.path.join(a.golden, f"out_{k}.npy"), v.astype(np.float32))
@@ -172,16 +185,19 @@ def main():
     so = ort.SessionOptions()
     so.intra_op_num_threads = 1
     ms = ort.InferenceSession(os.path.join(a.out, "match_model_branch.onnx"), so)
+    cs = ort.InferenceSession(os.path.join(a.out, "match_crop_branch.onnx"), so)
     ps = ort.InferenceSession(os.path.join(a.out, "match_proposal_branch.onnx"), so)
     graph_inputs = [i.name for i in ps.get_inputs()]
     assert graph_inputs == PROPOSAL_INPUTS, f"proposal graph inputs {graph_inputs}"
     graph_inputs = [i.name for i in ms.get_inputs()]
     assert graph_inputs == model_branch_inputs(cfg), f"model graph inputs {graph_inputs}"
     m_nodes, m_fine = ms.run(None, {k: v.numpy() for k, v in zip(model_branch_inputs(cfg), model_args(s))})
+    c_nodes, c_fine = cs.run(None, {k: v.numpy() for k, v in zip(MODEL_BRANCH_INPUTS, crop_args(s))})
     feeds = {k: (v.numpy() if hasattr(v, "numpy") else v)
-             for k, v in zip(PROPOSAL_INPUTS, proposal_args(s, torch.from_numpy(m_nodes), torch.from_numpy(m_fine)))}
+             for k, v in zip(PROPOSAL_INPUTS, proposal_args(s, *map(torch.from_numpy, (c_nodes, c_fine, m_nodes,
+                                                                                          m_fine))))}
     o = dict(zip(OUTPUTS, ps.run(None, feeds)))
-    o.update(model_nodes=m_nodes, model_fine=m_fine)
+    o.update(model_nodes=m_nodes, model_fine=m_fine, crop_nodes=c_nodes, crop_fine=c_fine)
     worst = 0.0
     for k in torch_out:
         e = float(np.abs(o[k] - torch_out[k]).max())

@@ -99,18 +99,30 @@ class MatchNet(nn.Module):
     def _geo_pe(self, geodesic, rde):
         return self.geo_proj(sinusoid(geodesic / self.cfg["sigma_geo"], rde.shape[-1])) + rde
 
-    def proposal_branch(self, crop, crop_up_1, model, model_up_1, model_nodes, model_fine):
-        """crop: crop branch inputs (with geodesic); model: model_{points_2, knn, dist, angle, geodesic}.
-        Returns inst_logit [n2], overlap_logit [m2], crop_node_feat [n2, d], model_node_feat [m2, d],
-        crop_fine_feat [n1, c], model_fine_feat [m1, c]."""
+    def crop_branch(self, crop):
+        """Per proposal, the same against every model side: the crop's projected superpoint
+        features [n2, d] (with the center embedding) and level-1 features [n1, c]."""
         c1, c2 = self.encoder(crop["points_0"], crop["points_1"], crop["points_2"], crop["neighbors_0"],
                               crop["neighbors_1"], crop["neighbors_2"], crop["pool_1"], crop["pool_2"])
         x, x1 = self.node_proj(c2), self.fine_proj(c1)
         if self.center_embed is not None:
             r = torch.sqrt((crop["points_2"] * crop["points_2"]).sum(-1))
             x = x + self.center_embed(sinusoid(r / self.cfg["sigma_d"], x.shape[1]))
+        return x, x1
+
+    def proposal_branch(self, crop, crop_up_1, model, model_up_1, model_nodes, model_fine):
+        """crop: crop branch inputs (with geodesic); model: model_{points_2, knn, dist, angle, geodesic}.
+        Returns inst_logit [n2], overlap_logit [m2], crop_node_feat [n2, d], model_node_feat [m2, d],
+        crop_fine_feat [n1, c], model_fine_feat [m1, c]."""
+        crop_nodes, crop_fine = self.crop_branch(crop)
+        return self.match_branch(crop, crop_nodes, crop_fine, crop_up_1, model, model_up_1, model_nodes, model_fine)
+
+    def match_branch(self, crop, crop_nodes, crop_fine, crop_up_1, model, model_up_1, model_nodes, model_fine):
+        """proposal_branch after the crop's encoder: crop holds the crop's graph (knn, dist, angle,
+        geodesic), crop_nodes and crop_fine are crop_branch's outputs."""
+        x, x1 = crop_nodes, crop_fine
         y, y1 = model_nodes, model_fine
-        n, m = crop["points_2"].shape[0], model["points_2"].shape[0]
+        n, m = x.shape[0], model["points_2"].shape[0]
         rde_x, rpe_x = self.embed(crop["dist"], crop["angle"])
         rde_y, rpe_y = self.embed(model["dist"], model["angle"])
         mask_x = key_mask(crop["knn"], crop["dist"], n)
@@ -168,25 +180,39 @@ class ModelBranch(nn.Module):
         return self.net.model_branch(b)
 
 
-class ProposalBranch(nn.Module):
-    """Export wrapper `match_proposal_branch.onnx`. Inputs, in order: the crop branch inputs
-    (BRANCH_INPUTS + geodesic), crop_up_1, model_points_2, model_knn, model_dist, model_angle,
-    model_geodesic, model_up_1, model_nodes, model_fine. Outputs: OUTPUTS."""
+class CropBranch(nn.Module):
+    """Export wrapper `match_crop_branch.onnx`, once per proposal: MODEL_BRANCH_INPUTS of the crop ->
+    (crop_nodes [n2, d], crop_fine [n1, c]), which the proposal graph then reads once per model
+    side (the model's views share them)."""
 
     def __init__(self, net):
         super().__init__()
         self.net = net
 
-    def forward(self, points_0, points_1, points_2, neighbors_0, neighbors_1, neighbors_2, pool_1, pool_2, knn, dist,
-                angle, geodesic, crop_up_1, model_points_2, model_knn, model_dist, model_angle, model_geodesic,
-                model_up_1, model_nodes, model_fine):
+    def forward(self, points_0, points_1, points_2, neighbors_0, neighbors_1, neighbors_2, pool_1, pool_2):
         crop = dict(points_0=points_0, points_1=points_1, points_2=points_2, neighbors_0=neighbors_0,
-                    neighbors_1=neighbors_1, neighbors_2=neighbors_2, pool_1=pool_1, pool_2=pool_2, knn=knn, dist=dist,
-                    angle=angle, geodesic=geodesic)
+                    neighbors_1=neighbors_1, neighbors_2=neighbors_2, pool_1=pool_1, pool_2=pool_2)
+        return self.net.crop_branch(crop)
+
+
+class ProposalBranch(nn.Module):
+    """Export wrapper `match_proposal_branch.onnx`, once per proposal and model side. Inputs, in
+    order: PROPOSAL_INPUTS (the crop's graph, its parents and CropBranch's outputs, then the model
+    side's). Outputs: OUTPUTS."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, knn, dist, angle, geodesic, crop_up_1, crop_nodes, crop_fine, model_points_2, model_knn,
+                model_dist, model_angle, model_geodesic, model_up_1, model_nodes, model_fine):
+        crop = dict(knn=knn, dist=dist, angle=angle, geodesic=geodesic)
         model = dict(points_2=model_points_2, knn=model_knn, dist=model_dist, angle=model_angle,
                      geodesic=model_geodesic)
-        return self.net.proposal_branch(crop, crop_up_1, model, model_up_1, model_nodes, model_fine)
+        return self.net.match_branch(crop, crop_nodes, crop_fine, crop_up_1, model, model_up_1, model_nodes,
+                                     model_fine)
 
 
-PROPOSAL_INPUTS = (BRANCH_INPUTS + ["geodesic", "crop_up_1"] + [f"model_{k}" for k in MODEL_GRAPH_INPUTS] +
-                   ["model_up_1", "model_nodes", "model_fine"])
+CROP_GRAPH_INPUTS = ["knn", "dist", "angle", "geodesic"]
+PROPOSAL_INPUTS = (CROP_GRAPH_INPUTS + ["crop_up_1", "crop_nodes", "crop_fine"] +
+                   [f"model_{k}" for k in MODEL_GRAPH_INPUTS] + ["model_up_1", "model_nodes", "model_fine"])

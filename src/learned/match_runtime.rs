@@ -1,7 +1,8 @@
-//! The matching network in ONNX Runtime: the model branch (the KPConv encoder of the CAD
-//! model, once per upload, stored with the model as [`MatchModelFeatures`]) and the proposal
-//! branch (per proposal: crop encoder, self- and two-way cross-attention, both mask heads and
-//! the features of coarse and point matching), then [`super::match_post`] in Rust.
+//! The matching network in ONNX Runtime: the model branch (the encoder of the CAD model or of
+//! each of its views, once per upload, stored with the model as [`MatchModelViews`]), the crop
+//! branch (the crop's encoder, once per proposal) and the proposal branch (per proposal and
+//! model side: self- and two-way cross-attention, both mask heads and the features of coarse
+//! and point matching), then [`super::match_post`] in Rust.
 
 use std::path::Path;
 
@@ -66,6 +67,15 @@ impl MatchModelFeatures {
     }
 }
 
+/// The crop branch's output for one proposal.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CropFeatures {
+    /// `n2 x d_model` projected superpoint features (with the center embedding).
+    pub nodes: Vec<f32>,
+    /// `n1 x c_fine` level-1 features.
+    pub fine: Vec<f32>,
+}
+
 /// The model branch's output for every side of one model: one entry for the whole model, or
 /// one per view that shows enough of it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -73,13 +83,14 @@ pub struct MatchModelViews {
     pub sides: Vec<MatchModelFeatures>,
 }
 
-/// The shipped matching network: both graphs, their settings, and the model branch's output
+/// The shipped matching network: its three graphs, their settings, and the model branch's output
 /// for every model it has seen.
 pub struct MatchNetwork {
     pub config: MatchNetConfig,
     /// Content hash of the weights, stored with the model features they produce.
     pub id: String,
     model_branch: SessionPool,
+    crop_branch: SessionPool,
     proposal_branch: SessionPool,
     features: FeatureCache<MatchModelViews>,
 }
@@ -99,18 +110,39 @@ fn run_named(
 }
 
 impl MatchNetwork {
-    /// Loads `dir/{config.json, match_model_branch.onnx, match_proposal_branch.onnx}`.
+    /// Loads `dir/{config.json, match_model_branch.onnx, match_crop_branch.onnx,
+    /// match_proposal_branch.onnx}`.
     pub fn load(dir: &Path, sessions: usize, threads: usize) -> Result<Self, LearnedError> {
         let g = load_graphs(
             dir,
             "matchnet",
-            ["match_model_branch.onnx", "match_proposal_branch.onnx"],
+            ["match_model_branch.onnx", "match_crop_branch.onnx", "match_proposal_branch.onnx"],
             |c: &MatchNetConfig| c.inputs.validate(),
             sessions,
             threads,
         )?;
         let features = FeatureCache::new(&g.id);
-        Ok(Self { config: g.config, id: g.id, model_branch: g.first, proposal_branch: g.second, features })
+        let [model_branch, crop_branch, proposal_branch] = g.graphs;
+        Ok(Self { config: g.config, id: g.id, model_branch, crop_branch, proposal_branch, features })
+    }
+
+    /// Runs the crop branch (the crop's encoder) once per proposal: what the proposal branch
+    /// reads of the crop against every model side.
+    pub fn crop_features(&self, crop: &MatchSide) -> Result<CropFeatures, LearnedError> {
+        let inp = &crop.inputs;
+        let points = flat_points(inp);
+        let values = branch_values(inp, &points)?;
+        let mut out = self.crop_branch.with(|s| run_named(s, values, &["crop_nodes", "crop_fine"]))?;
+        let (fine, nodes) = (out.pop().expect("two outputs").1, out.pop().expect("two outputs").1);
+        let (n1, n2) = (inp.levels[1].len(), inp.nodes().len());
+        if nodes.len() != n2 * self.config.inputs.d_model || fine.len() != n1 * self.config.c_fine {
+            return Err(LearnedError::Inference(format!(
+                "crop branch gave {} / {} values for {n2} nodes and {n1} points",
+                nodes.len(),
+                fine.len()
+            )));
+        }
+        Ok(CropFeatures { nodes, fine })
     }
 
     /// The model branch's features of every side of `model`: cached, or computed now.
@@ -169,10 +201,12 @@ impl MatchNetwork {
         })
     }
 
-    /// Runs the proposal branch of one crop against stored model features.
+    /// Runs the proposal branch of one crop (its inputs and [`Self::crop_features`]) against
+    /// one model side's stored features.
     pub fn proposal_outputs(
         &self,
         crop: &MatchSide,
+        crop_features: &CropFeatures,
         model: &MatchModelFeatures,
     ) -> Result<MatchOutputs, LearnedError> {
         ensure_same_network(&model.network, &self.id)?;
@@ -189,6 +223,8 @@ impl MatchNetwork {
         let (d, c, k) = (self.config.inputs.d_model, self.config.c_fine, model.k);
         values.push(("geodesic", view(&[n2, g.k], geodesic)?));
         values.push(("crop_up_1", view(&[n1], &crop.up_1)?));
+        values.push(("crop_nodes", view(&[n2, d], &crop_features.nodes)?));
+        values.push(("crop_fine", view(&[n1, c], &crop_features.fine)?));
         values.push(("model_points_2", view(&[m2, 3], &model.points_2)?));
         values.push(("model_knn", view(&[m2, k], &model.knn)?));
         values.push(("model_dist", view(&[m2, k], &model.dist)?));

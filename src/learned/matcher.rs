@@ -61,8 +61,12 @@ fn run_network(
     let pts: Vec<Point3<f32>> = proposal.fine.iter().map(|&i| scene.fine.points[i]).collect();
     let crop = crop_frame(&pts, &proposal.center.position, model.diameter);
     let Some(side) = MatchSide::build(&crop, &net.config.inputs) else { return Ok(None) };
-    let outputs =
-        features.sides.iter().map(|f| net.proposal_outputs(&side, f)).collect::<Result<Vec<_>, _>>()?;
+    let crop_features = net.crop_features(&side)?;
+    let outputs = features
+        .sides
+        .iter()
+        .map(|f| net.proposal_outputs(&side, &crop_features, f))
+        .collect::<Result<Vec<_>, _>>()?;
     Ok(Some(NetworkRun { crop: side, outputs, features }))
 }
 

@@ -242,41 +242,44 @@ pub(super) fn extract(
     Ok((shape.iter().map(|&d| d as usize).collect(), data.to_vec()))
 }
 
-/// A shipped network folder: `config.json` and two graphs, with an id that hashes all three
+/// A shipped network folder: `config.json` and its `N` graphs, with an id that hashes them all
 /// (stored with the model features they produce, so stale ones are recognised).
-pub(super) struct LoadedGraphs<C> {
+pub(super) struct LoadedGraphs<C, const N: usize> {
     pub config: C,
     pub id: String,
-    pub first: SessionPool,
-    pub second: SessionPool,
+    /// In the order the graphs were named.
+    pub graphs: [SessionPool; N],
 }
 
 /// Loads `dir/config.json` (checked by `validate`) and `dir/{graphs}` with `sessions` sessions
 /// per graph; the id is `name-<crc32>`.
-pub(super) fn load_graphs<C: serde::de::DeserializeOwned>(
+pub(super) fn load_graphs<C: serde::de::DeserializeOwned, const N: usize>(
     dir: &Path,
     name: &str,
-    graphs: [&str; 2],
+    graphs: [&str; N],
     validate: impl FnOnce(&C) -> Result<(), String>,
     sessions: usize,
     threads: usize,
-) -> Result<LoadedGraphs<C>, LearnedError> {
+) -> Result<LoadedGraphs<C, N>, LearnedError> {
     let cfg_path = dir.join("config.json");
     let weights =
         |path: &Path, reason: String| LearnedError::Weights { path: path.display().to_string(), reason };
     let text = std::fs::read(&cfg_path).map_err(|e| weights(&cfg_path, e.to_string()))?;
     let config: C = serde_json::from_slice(&text).map_err(|e| weights(&cfg_path, e.to_string()))?;
     validate(&config).map_err(|e| weights(&cfg_path, e))?;
-    let [a, b] = graphs.map(|g| dir.join(g));
+    let paths = graphs.map(|g| dir.join(g));
     let mut hash = crc32fast::Hasher::new();
-    for p in [&cfg_path, &a, &b] {
+    for p in std::iter::once(&cfg_path).chain(&paths) {
         hash.update(&std::fs::read(p).map_err(|e| weights(p, e.to_string()))?);
+    }
+    let mut pools = Vec::with_capacity(N);
+    for p in &paths {
+        pools.push(load_sessions(p, sessions, threads)?);
     }
     Ok(LoadedGraphs {
         config,
         id: format!("{name}-{:08x}", hash.finalize()),
-        first: load_sessions(&a, sessions, threads)?,
-        second: load_sessions(&b, sessions, threads)?,
+        graphs: pools.try_into().unwrap_or_else(|_| unreachable!("one pool per graph")),
     })
 }
 
@@ -293,7 +296,8 @@ impl FocusNetwork {
             threads,
         )?;
         let features = FeatureCache::new(&g.id);
-        Ok(Self { config: g.config, id: g.id, model_branch: g.first, scene_branch: g.second, features })
+        let [model_branch, scene_branch] = g.graphs;
+        Ok(Self { config: g.config, id: g.id, model_branch, scene_branch, features })
     }
 
     /// The model branch's features of `model`: cached, or computed now (its surface samples
