@@ -13,6 +13,7 @@ use std::sync::Arc;
 
 use super::config::FocusNetConfig;
 use super::feature_cache::{CachedBranch, FeatureCache};
+use super::inputs::NetInputs;
 use super::match_inputs::MatchSide;
 use super::match_post::{MatchOutputs, MatchPostParams};
 use super::match_views::model_center;
@@ -132,17 +133,32 @@ impl MatchNetwork {
         let inp = &crop.inputs;
         let points = flat_points(inp);
         let values = branch_values(inp, &points)?;
-        let mut out = self.crop_branch.with(|s| run_named(s, values, &["crop_nodes", "crop_fine"]))?;
+        let (nodes, fine) = self.encode(&self.crop_branch, ["crop_nodes", "crop_fine"], values, inp)?;
+        Ok(CropFeatures { nodes, fine })
+    }
+
+    /// Runs an encoder graph, whose outputs `names` are its superpoint and level-1 features,
+    /// and checks their sizes against the side's inputs `inp`.
+    fn encode(
+        &self,
+        graph: &SessionPool,
+        names: [&str; 2],
+        values: Vec<(&'static str, SessionInputValue<'_>)>,
+        inp: &NetInputs,
+    ) -> Result<(Vec<f32>, Vec<f32>), LearnedError> {
+        let mut out = graph.with(|s| run_named(s, values, &names))?;
         let (fine, nodes) = (out.pop().expect("two outputs").1, out.pop().expect("two outputs").1);
         let (n1, n2) = (inp.levels[1].len(), inp.nodes().len());
         if nodes.len() != n2 * self.config.inputs.d_model || fine.len() != n1 * self.config.c_fine {
             return Err(LearnedError::Inference(format!(
-                "crop branch gave {} / {} values for {n2} nodes and {n1} points",
+                "{} / {} have {} / {} values for {n2} nodes and {n1} points",
+                names[0],
+                names[1],
                 nodes.len(),
                 fine.len()
             )));
         }
-        Ok(CropFeatures { nodes, fine })
+        Ok((nodes, fine))
     }
 
     /// The model branch's features of every side of `model`: cached, or computed now.
@@ -171,16 +187,7 @@ impl MatchNetwork {
         let points = flat_points(inp);
         let mut values = branch_values(inp, &points)?;
         values.push(("model_center", view(&[1, 3], center)?));
-        let mut out = self.model_branch.with(|s| run_named(s, values, &["model_nodes", "model_fine"]))?;
-        let (fine, nodes) = (out.pop().expect("two outputs").1, out.pop().expect("two outputs").1);
-        let (m1, m2) = (inp.levels[1].len(), inp.nodes().len());
-        if nodes.len() != m2 * self.config.inputs.d_model || fine.len() != m1 * self.config.c_fine {
-            return Err(LearnedError::Inference(format!(
-                "model branch gave {} / {} values for {m2} nodes and {m1} points",
-                nodes.len(),
-                fine.len()
-            )));
-        }
+        let (nodes, fine) = self.encode(&self.model_branch, ["model_nodes", "model_fine"], values, inp)?;
         let g = &inp.graph;
         Ok(MatchModelFeatures {
             network: self.id.clone(),

@@ -182,8 +182,10 @@ impl LearnedMatcher {
             .collect())
     }
 
-    /// Hypotheses in metres (model -> camera), best first: each side's, ranked by its
-    /// inliers, at most as many as one side gives.
+    /// Hypotheses in metres (model -> camera), best first: every side's, ranked by its
+    /// inliers. All of them go on to refinement and the scan test, which pick the view: cut to
+    /// the best three, as one side gives, dev MF with true centers was 74.1 instead of 88.1
+    /// (BENCHMARKS.md section 35).
     pub fn try_match(
         &self,
         scene: &SceneData,
@@ -191,7 +193,6 @@ impl LearnedMatcher {
         model: &PreparedModel,
     ) -> Result<Vec<Hypothesis>, LearnedError> {
         let results = self.try_match_raw(scene, proposal, model)?;
-        let keep = results.iter().map(|r| r.hypotheses.len()).max().unwrap_or(0);
         let mut out: Vec<Hypothesis> = results
             .iter()
             .flat_map(|r| {
@@ -205,7 +206,6 @@ impl LearnedMatcher {
             .collect();
         // Stable: equal scores keep the sides' order.
         out.sort_by(|a, b| b.score.total_cmp(&a.score));
-        out.truncate(keep);
         Ok(out)
     }
 }
