@@ -1,7 +1,8 @@
 """Exports the trained matching network to ONNX (match_model_branch.onnx per CAD model or view,
-match_crop_branch.onnx per proposal, match_proposal_branch.onnx per proposal and model side), writes OUT/{config.json, training_curve.csv,
-training_curve.png}, and the golden parity data: the sample's inputs, the torch outputs
-(out_<name>.npy) and the reference post-processing results (pp_corr.npy, pp_pose.npy, pp_hyps.npy).
+match_crop_branch.onnx per proposal, match_proposal_branch.onnx per proposal and model side),
+writes OUT/{config.json, training_curve.csv, training_curve.png}, and the golden parity data:
+the sample's inputs, the torch outputs (out_<name>.npy) and the reference post-processing
+results (pp_corr.npy, pp_pose.npy, pp_hyps.npy).
 
     python train/export_match.py --work DATA/match-run --out models/match --golden tests/data/match_golden \
         --sample DATA/match/val/<sample>

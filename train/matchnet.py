@@ -162,7 +162,7 @@ OUTPUTS = ["inst_logit", "overlap_logit", "crop_node_feat", "model_node_feat", "
 
 
 class ModelBranch(nn.Module):
-    """Export wrapper `match_model_branch.onnx`: MODEL_BRANCH_INPUTS -> (model_nodes [m2, d],
+    """Export wrapper `match_model_branch.onnx`: model_branch_inputs(cfg) -> (model_nodes [m2, d],
     model_fine [m1, c]). Only the encoder runs here (self-attention is interleaved with the
     cross-attention, so it belongs to the proposal graph): the model's knn / dist / angle are
     not inputs of this graph (the exporter drops unused inputs), they go to the proposal graph."""
