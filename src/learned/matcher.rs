@@ -46,16 +46,19 @@ pub fn to_metres(pose: &Pose, center: &Point3<f64>, diameter: f64) -> Pose {
 struct NetworkRun {
     /// The crop side the outputs were computed on.
     crop: MatchSide,
-    /// One per entry of `features.sides`.
+    /// One per entry of `features.sides`, in order (fewer where the deadline passed).
     outputs: Vec<MatchOutputs>,
     features: Arc<MatchModelViews>,
 }
 
+/// Stops between model sides once `deadline` has passed, with the sides done so far (the
+/// caller checks the deadline).
 fn run_network(
     net: &MatchNetwork,
     scene: &SceneData,
     proposal: &Proposal,
     model: &PreparedModel,
+    deadline: Deadline,
 ) -> Result<Option<NetworkRun>, LearnedError> {
     let features = net.features_of(model)?;
     let pts: Vec<Point3<f32>> = proposal.fine.iter().map(|&i| scene.fine.points[i]).collect();
@@ -65,6 +68,7 @@ fn run_network(
     let outputs = features
         .sides
         .iter()
+        .take_while(|_| !deadline.expired())
         .map(|f| net.proposal_outputs(&side, &crop_features, f))
         .collect::<Result<Vec<_>, _>>()?;
     Ok(Some(NetworkRun { crop: side, outputs, features }))
@@ -107,8 +111,9 @@ impl MaskedPairMatcher {
         scene: &SceneData,
         proposal: &Proposal,
         model: &PreparedModel,
+        deadline: Deadline,
     ) -> Result<Option<Vec<usize>>, LearnedError> {
-        let Some(run) = run_network(&self.net, scene, proposal, model)? else { return Ok(None) };
+        let Some(run) = run_network(&self.net, scene, proposal, model, deadline)? else { return Ok(None) };
         // The crop's instance mask as the model side that matches it best sees it.
         let best = (0..run.outputs.len()).max_by_key(|&k| {
             (
@@ -146,7 +151,11 @@ impl Matcher for MaskedPairMatcher {
         deadline: Deadline,
     ) -> Result<Vec<Hypothesis>, MatchError> {
         deadline.check()?;
-        match self.instance_points(scene, proposal, model).map_err(|e| MatchError::Network(e.to_string()))? {
+        let keep = self
+            .instance_points(scene, proposal, model, deadline)
+            .map_err(|e| MatchError::Network(e.to_string()))?;
+        deadline.check()?;
+        match keep {
             Some(keep) if keep.len() >= self.min_points => {
                 let masked = Proposal { coarse: keep, ..proposal.clone() };
                 self.pairs.match_proposal(scene, &masked, model, deadline)
@@ -172,8 +181,11 @@ impl LearnedMatcher {
         scene: &SceneData,
         proposal: &Proposal,
         model: &PreparedModel,
+        deadline: Deadline,
     ) -> Result<Vec<MatchResult>, LearnedError> {
-        let Some(run) = run_network(&self.net, scene, proposal, model)? else { return Ok(Vec::new()) };
+        let Some(run) = run_network(&self.net, scene, proposal, model, deadline)? else {
+            return Ok(Vec::new());
+        };
         Ok(run
             .outputs
             .iter()
@@ -191,8 +203,9 @@ impl LearnedMatcher {
         scene: &SceneData,
         proposal: &Proposal,
         model: &PreparedModel,
+        deadline: Deadline,
     ) -> Result<Vec<Hypothesis>, LearnedError> {
-        let results = self.try_match_raw(scene, proposal, model)?;
+        let results = self.try_match_raw(scene, proposal, model, deadline)?;
         let mut out: Vec<Hypothesis> = results
             .iter()
             .flat_map(|r| {
@@ -223,7 +236,12 @@ impl Matcher for LearnedMatcher {
         deadline: Deadline,
     ) -> Result<Vec<Hypothesis>, MatchError> {
         deadline.check()?;
-        self.try_match(scene, proposal, model).map_err(|e| MatchError::Network(e.to_string()))
+        let hyps = self
+            .try_match(scene, proposal, model, deadline)
+            .map_err(|e| MatchError::Network(e.to_string()))?;
+        // The views left out at the deadline would have changed the answer: none is given.
+        deadline.check()?;
+        Ok(hyps)
     }
 }
 
