@@ -9,14 +9,16 @@
 #
 #   scripts/hard_sets.sh eval OUT   targets held out for measuring (BENCHMARKS section 13)
 #   scripts/hard_sets.sh fit OUT    other targets and seeds: what the confidence is fitted on
+#   scripts/hard_sets.sh round OUT  nearly round built-in parts (teeth cut from a gear, a notched
+#                                   washer), near misses of their uncut forms: turns to tell apart
 #
-# The two roles share no target part and no seed, so a calibration fitted on `fit` is measured
+# The roles share no target part and no seed, so a calibration fitted on `fit` is measured
 # on parts it never saw. Needs target/release/focusreg and, for the CGAL meshes,
 # scripts/cgal_parts.py (Debian's libcgal-demo, downloaded once into OUT/../parts).
 # Environment: SCENES_SCALE multiplies every scene count (default 1).
 set -euo pipefail
-ROLE=${1:?usage: hard_sets.sh eval|fit OUT}
-OUT=${2:?usage: hard_sets.sh eval|fit OUT}
+ROLE=${1:?usage: hard_sets.sh eval|fit|round OUT}
+OUT=${2:?usage: hard_sets.sh eval|fit|round OUT}
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 BIN=${FOCUSREG:-$ROOT/target/release/focusreg}
 SCALE=${SCENES_SCALE:-1}
@@ -51,7 +53,14 @@ case $ROLE in
       "mech_holes|cgal_part|handle"
       "handle|mech_holes|builtin:screw_m10x30"
     ) ;;
-  *) echo "role: eval or fit" >&2; exit 2 ;;
+  round)
+    SEED=900000
+    TARGETS=(
+      "builtin:gear_z12_gap|builtin:gear_z12|builtin:washer"
+      "builtin:gear_z24_gap2|builtin:gear_small|builtin:nut_m20"
+      "builtin:notched_washer|builtin:washer|builtin:hex_prism"
+    ) ;;
+  *) echo "role: eval, fit or round" >&2; exit 2 ;;
 esac
 
 gen() { # set target near other scenes seed extra-args...

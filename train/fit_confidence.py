@@ -16,6 +16,11 @@ Python 3), like the bench's `evaluate.py`: Newton's method with a small ridge pe
     done
     python3 train/fit_confidence.py /tmp/fit/*.jsonl --out models/confidence/calibration.json
 
+A staged fit keeps a calibration and fits only the weights of new features on top of it:
+`--keep models/confidence/calibration.json --free turn_ambiguity`. The kept weights and bias
+stay as they are, so poses whose new features are 0 get the same confidence as before (how
+the turn ambiguity of nearly round parts was added: BENCHMARKS.md section 36).
+
 The fit sets hold parts no bench set holds (scripts/hard_sets.sh), so the calibration is
 measured on parts it never saw.
 """
@@ -73,10 +78,19 @@ def sigmoid(z):
     return 1.0 / (1.0 + math.exp(-z)) if z >= 0 else math.exp(z) / (1.0 + math.exp(z))
 
 
-def fit(xs, ys, l2, iterations=50):
-    """Ridge-penalised logistic regression (the bias is not penalised). Returns (w, b)."""
+def fit(xs, ys, l2, iterations=50, kept=None):
+    """Ridge-penalised logistic regression (the bias is not penalised). Returns (w, b).
+
+    `kept`: (weights, bias, free indices) for a staged fit: only the free weights move, the
+    others and the bias stay at the kept values."""
     d = len(xs[0])
     theta = [0.0] * (d + 1)  # weights..., bias
+    free = list(range(d + 1))
+    if kept is not None:
+        w0, b0, free = kept
+        theta = list(w0) + [b0]
+        for i in free:
+            theta[i] = 0.0
     for _ in range(iterations):
         grad = [0.0] * (d + 1)
         hess = [[0.0] * (d + 1) for _ in range(d + 1)]
@@ -91,11 +105,30 @@ def fit(xs, ys, l2, iterations=50):
         for i in range(d):
             grad[i] += l2 * theta[i]
             hess[i][i] += l2
-        step = solve(hess, grad)
-        theta = [t - s for t, s in zip(theta, step)]
-        if max(abs(s) for s in step) < 1e-9:
+        sub = solve([[hess[i][j] for j in free] for i in free], [grad[i] for i in free])
+        step = [0.0] * (d + 1)
+        for i, s in zip(free, sub):
+            step[i] = s
+        # Backtracking: a full Newton step overshoots where the kept weights leave most
+        # probabilities at 0 or 1 (flat loss, tiny curvature).
+        t, before = 1.0, loss(xs, ys, theta, l2)
+        while loss(xs, ys, [a - t * s for a, s in zip(theta, step)], l2) > before and t > 1e-6:
+            t /= 2
+        theta = [a - t * s for a, s in zip(theta, step)]
+        if max(abs(t * s) for s in step) < 1e-9:
             break
     return theta[:d], theta[d]
+
+
+def loss(xs, ys, theta, l2):
+    """The penalised negative log-likelihood that `fit` minimises."""
+    total = 0.5 * l2 * sum(t * t for t in theta[:-1])
+    for x, y in zip(xs, ys):
+        z = theta[-1] + sum(t * v for t, v in zip(theta, x))
+        # log(1 + e^-z) for y = 1, log(1 + e^z) for y = 0, without overflow.
+        m = -z if y else z
+        total += max(m, 0.0) + math.log1p(math.exp(-abs(m)))
+    return total
 
 
 def report(xs, ys, w, b):
@@ -119,11 +152,26 @@ def main():
     ap.add_argument("features", nargs="+", help="--features-out files of focusreg bench")
     ap.add_argument("--out", required=True, help="calibration file to write")
     ap.add_argument("--l2", type=float, default=1e-2, help="ridge penalty on the weights")
+    ap.add_argument("--keep", help="staged fit: a calibration file whose weights and bias are kept")
+    ap.add_argument("--free", default="", help="staged fit: comma-separated features fitted anew")
     args = ap.parse_args()
     names, xs, ys, sources = read_rows(args.features)
     if not xs or sum(ys) == 0 or sum(ys) == len(ys):
         sys.exit("need both right and wrong poses to fit on")
-    w, b = fit(xs, ys, args.l2)
+    kept = None
+    if args.keep:
+        with open(args.keep) as f:
+            old = json.load(f)
+        free = [n for n in args.free.split(",") if n]
+        if not free or any(n not in names for n in free):
+            sys.exit(f"--free must name features of the data: {names}")
+        weight = dict(zip(old["features"], old["weights"]))
+        missing = [n for n in names if n not in weight and n not in free]
+        if missing:
+            sys.exit(f"{args.keep} has no weight for {missing}: name them in --free")
+        w0 = [0.0 if n in free else weight[n] for n in names]
+        kept = (w0, old["bias"], [names.index(n) for n in free])
+    w, b = fit(xs, ys, args.l2, kept=kept)
     report(xs, ys, w, b)
     counts = ", ".join(f"{k}: {v}" for k, v in sources.items())
     doc = {
@@ -131,7 +179,8 @@ def main():
         "features": names,
         "weights": [round(v, 6) for v in w],
         "bias": round(b, 6),
-        "fitted_on": f"{len(ys)} poses, {int(sum(ys))} right ({counts}); train/fit_confidence.py --l2 {args.l2}",
+        "fitted_on": f"{len(ys)} poses, {int(sum(ys))} right ({counts}); train/fit_confidence.py --l2 {args.l2}"
+        + (f" --keep ({old['fitted_on']}) --free {args.free}" if args.keep else ""),
     }
     with open(args.out, "w") as f:
         json.dump(doc, f, indent=2)

@@ -406,6 +406,7 @@ impl Pipeline {
                 radius: model.radius,
                 voxel,
                 turns: &model.near_symmetries,
+                symmetries: &model.symmetries,
             };
             let support = &f.payload.evidence.support;
             if let Some((pose, support, cells)) =

@@ -96,21 +96,8 @@ pub fn verify(
     params: &VerifyParams,
 ) -> (Support, Vec<(i32, i32)>) {
     let pts = transform_points(pose, samples);
-    let ns = rotate_vectors(pose, normals);
-    // Front-facing samples: the normal points toward the camera at the origin.
-    let front: Vec<usize> =
-        (0..pts.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0 && pts[i].z > 0.0).collect();
-    // Self-occlusion on a grid coarser than the sample spacing, so the model's own samples
-    // cover it without holes: a sample hidden behind a nearer one of the same cell is dropped.
-    let mean_z = front.iter().map(|&i| pts[i].z as f64).sum::<f64>() / front.len().max(1) as f64;
-    let coarse = (1.5 * params.sample_spacing as f64 / mean_z.max(1e-6)).max(scan.pitch);
-    let key = |p: &Point3<f32>| {
-        ((p.x as f64 / p.z as f64 / coarse).floor() as i64, (p.y as f64 / p.z as f64 / coarse).floor() as i64)
-    };
-    let mut nearest: FxHashMap<(i64, i64), f32> = FxHashMap::default();
-    for &i in &front {
-        nearest.entry(key(&pts[i])).and_modify(|z| *z = z.min(pts[i].z)).or_insert(pts[i].z);
-    }
+    let (front, nearest, coarse) = front_samples(&pts, normals, pose, scan, params);
+    let key = |p: &Point3<f32>| cell_key(p, coarse);
     let mut s = Support::default();
     let mut cells = Vec::new();
     let mut residual = 0.0f64;
@@ -145,6 +132,65 @@ pub fn verify(
         s.relief = relief(&supported_pts);
     }
     (s, cells)
+}
+
+/// The camera-facing samples of the posed model `pts`, the nearest depth in each cell of the
+/// self-occlusion grid, and that grid's cell size (radians). The grid is coarser than the
+/// sample spacing, so the model's own samples cover it without holes: a sample hidden behind a
+/// nearer one of the same cell is dropped.
+fn front_samples(
+    pts: &[Point3<f32>],
+    normals: &[Vector3<f32>],
+    pose: &Pose,
+    scan: &RangeImage,
+    params: &VerifyParams,
+) -> (Vec<usize>, FxHashMap<(i64, i64), f32>, f64) {
+    let ns = rotate_vectors(pose, normals);
+    // Front-facing samples: the normal points toward the camera at the origin.
+    let front: Vec<usize> =
+        (0..pts.len()).filter(|&i| ns[i].dot(&pts[i].coords) < 0.0 && pts[i].z > 0.0).collect();
+    let mean_z = front.iter().map(|&i| pts[i].z as f64).sum::<f64>() / front.len().max(1) as f64;
+    let coarse = (1.5 * params.sample_spacing as f64 / mean_z.max(1e-6)).max(scan.pitch);
+    let mut nearest: FxHashMap<(i64, i64), f32> = FxHashMap::default();
+    for &i in &front {
+        nearest.entry(cell_key(&pts[i], coarse)).and_modify(|z| *z = z.min(pts[i].z)).or_insert(pts[i].z);
+    }
+    (front, nearest, coarse)
+}
+
+fn cell_key(p: &Point3<f32>, coarse: f64) -> (i64, i64) {
+    ((p.x as f64 / p.z as f64 / coarse).floor() as i64, (p.y as f64 / p.z as f64 / coarse).floor() as i64)
+}
+
+/// [`Support::fit_error`] over the samples marked in `counted` only (the others still hide
+/// what lies behind them), and how many of those the scan could judge. Two turns of a nearly
+/// round part put most of their surface in the same place; compared on the samples where they
+/// differ, the scan's noise on the shared surface no longer swamps the difference
+/// ([`super::ambiguity`]).
+pub fn fit_error_on(
+    samples: &[Point3<f32>],
+    normals: &[Vector3<f32>],
+    pose: &Pose,
+    scan: &RangeImage,
+    params: &VerifyParams,
+    counted: &[bool],
+) -> (f64, usize) {
+    let pts = transform_points(pose, samples);
+    let (front, nearest, coarse) = front_samples(&pts, normals, pose, scan, params);
+    let (mut misfit, mut seen) = (0.0f64, 0usize);
+    for &i in front.iter().filter(|&&i| counted[i]) {
+        let p = &pts[i];
+        if p.z > nearest[&cell_key(p, coarse)] + params.tolerance {
+            continue;
+        }
+        match along_ray(scan, p, params.tolerance) {
+            Ray::Supported(d) => misfit += (d / params.tolerance) as f64,
+            Ray::Violating | Ray::Unknown => misfit += 1.0,
+            Ray::Occluded => continue,
+        }
+        seen += 1;
+    }
+    (if seen == 0 { 0.0 } else { misfit / seen as f64 }, seen)
 }
 
 /// What the scan shows along the ray of a model sample at `p`.
@@ -260,6 +306,32 @@ mod tests {
         );
         let (seen, _) = scan_of(false, &truth);
         (samples, normals, truth, RangeImage::from_points(&seen, 1e-5, |_| false))
+    }
+
+    /// Counting every sample, the fit error over a subset is the scan test's own; a subset
+    /// is judged on its own samples only, still hidden by the others.
+    #[test]
+    fn the_fit_error_on_a_subset_is_the_scan_tests_restricted() {
+        let (samples, normals, truth, range) = scanned_cylinder();
+        let params = VerifyParams::for_voxel(0.001);
+        let near = Translation3::new(0.0, 0.0, -0.004) * truth; // seen through: misfits of 1
+        for pose in [truth, near] {
+            let (s, _) = verify(&samples, &normals, &pose, &range, &params);
+            let (all, seen) =
+                fit_error_on(&samples, &normals, &pose, &range, &params, &vec![true; samples.len()]);
+            assert_eq!(seen, s.supported + s.violating + s.unknown);
+            assert!((all - s.fit_error).abs() < 1e-12, "{all} against {}", s.fit_error);
+        }
+        assert!(fit_error_on(&samples, &normals, &near, &range, &params, &vec![true; samples.len()]).0 > 0.9);
+        let none = fit_error_on(&samples, &normals, &truth, &range, &params, &vec![false; samples.len()]);
+        assert_eq!(none, (0.0, 0));
+        // Every other sample: some of them judged, on the same fit.
+        let half: Vec<bool> = (0..samples.len()).map(|i| i % 2 == 0).collect();
+        let (e, n) = fit_error_on(&samples, &normals, &truth, &range, &params, &half);
+        let (s, _) = verify(&samples, &normals, &truth, &range, &params);
+        let total = s.supported + s.violating + s.unknown;
+        assert!(n > 0 && n < total, "{n} of {total}");
+        assert!((e - s.fit_error).abs() < 0.1, "{e} against {}", s.fit_error);
     }
 
     #[test]

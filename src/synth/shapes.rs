@@ -373,15 +373,51 @@ pub fn hex_screw(
 /// z and the flips about the axes through a tooth and through a gap. The family of the dev set's
 /// gear, in other sizes and tooth counts (its near misses).
 pub fn spur_gear(module: f64, teeth: usize, thickness: f64, bore_diameter: f64) -> Mesh {
-    let z = teeth.max(6);
-    // Bore segments a multiple of the tooth count, so the solid keeps the teeth's symmetry.
-    let segs = z * 48usize.div_ceil(z);
-    let outline = gear_outline(module, z);
-    prism_with_hole(&outline, &circle(bore_diameter / 2.0, segs), -thickness / 2.0, thickness / 2.0)
+    gap_gear(module, teeth, 0, thickness, bore_diameter)
 }
 
 /// The outline of [`spur_gear`]: four vertices a tooth, counter-clockwise.
 pub fn gear_outline(module: f64, teeth: usize) -> Vec<[f64; 2]> {
+    gear_outline_with_gap(module, teeth, 0)
+}
+
+/// A spur gear with its first `gap` teeth cut back to the root circle (a mutilated gear, as
+/// in intermittent drives). Turned by a whole number of pitches it looks almost, but not
+/// exactly, the same: a part with near-symmetries (`crate::geometry::near_symmetry`) whose
+/// turns a pose must tell apart, which the calibration's fit sets need (issue 18).
+pub fn gap_gear(module: f64, teeth: usize, gap: usize, thickness: f64, bore_diameter: f64) -> Mesh {
+    let z = teeth.max(6);
+    // Bore segments a multiple of the tooth count, so the solid keeps the teeth's symmetry.
+    let segs = z * 48usize.div_ceil(z);
+    let outline = gear_outline_with_gap(module, z, gap.min(z - 1));
+    prism_with_hole(&outline, &circle(bore_diameter / 2.0, segs), -thickness / 2.0, thickness / 2.0)
+}
+
+/// A flat ring whose rim has one notch `notch_deg` wide and `notch_depth` deep (a locating
+/// notch): nearly round about its axis, like [`gap_gear`].
+pub fn notched_washer(
+    outer_diameter: f64,
+    hole_diameter: f64,
+    thickness: f64,
+    notch_deg: f64,
+    notch_depth: f64,
+    segments: usize,
+) -> Mesh {
+    let segs = segments.max(12);
+    let (r, half) = (outer_diameter / 2.0, notch_deg.to_radians() / 2.0);
+    let outline: Vec<[f64; 2]> = (0..segs)
+        .map(|i| {
+            let t = TAU * i as f64 / segs as f64;
+            let signed = if t > std::f64::consts::PI { t - TAU } else { t };
+            let radius = if signed.abs() <= half + 1e-9 { r - notch_depth } else { r };
+            [radius * t.cos(), radius * t.sin()]
+        })
+        .collect();
+    prism_with_hole(&outline, &circle(hole_diameter / 2.0, segs), -thickness / 2.0, thickness / 2.0)
+}
+
+/// [`gear_outline`] with the first `gap` teeth on the root circle (same vertex count).
+fn gear_outline_with_gap(module: f64, teeth: usize, gap: usize) -> Vec<[f64; 2]> {
     let z = teeth.max(6);
     let r = module * z as f64 / 2.0;
     let (ra, rf) = (r + module, r - 1.25 * module);
@@ -390,10 +426,11 @@ pub fn gear_outline(module: f64, teeth: usize) -> Vec<[f64; 2]> {
     let mut outline = Vec::with_capacity(4 * z);
     for k in 0..z {
         let a = k as f64 * pitch;
+        let tip = if k < gap { rf } else { ra };
         outline.extend([
             at(rf, a - 0.25 * pitch),
-            at(ra, a - 0.125 * pitch),
-            at(ra, a + 0.125 * pitch),
+            at(tip, a - 0.125 * pitch),
+            at(tip, a + 0.125 * pitch),
             at(rf, a + 0.25 * pitch),
         ]);
     }
@@ -449,6 +486,23 @@ pub enum Part {
         thickness: f64,
         bore_diameter: f64,
     },
+    /// [`gap_gear`]: a spur gear with `gap` teeth cut away.
+    GapGear {
+        module: f64,
+        teeth: usize,
+        gap: usize,
+        thickness: f64,
+        bore_diameter: f64,
+    },
+    /// [`notched_washer`]: a washer with a locating notch in its rim.
+    NotchedWasher {
+        outer_diameter: f64,
+        hole_diameter: f64,
+        thickness: f64,
+        notch_deg: f64,
+        notch_depth: f64,
+        segments: usize,
+    },
     /// A flat ring (a round outline of `segments` sides).
     Washer {
         outer_diameter: f64,
@@ -460,8 +514,9 @@ pub enum Part {
 
 /// Names accepted by [`Part::builtin`]. After the seven basic parts come near misses of one
 /// another and of the dev set's parts (same family, another size or tooth count), for mixed-bin
-/// sets: none of them is a bench part.
-pub const BUILTIN_NAMES: [&str; 16] = [
+/// sets, then nearly round parts (near-symmetries, for the calibration's fit sets): none of
+/// them is a bench part.
+pub const BUILTIN_NAMES: [&str; 19] = [
     "bracket",
     "nut",
     "screw",
@@ -478,6 +533,9 @@ pub const BUILTIN_NAMES: [&str; 16] = [
     "screw_m10x30",
     "screw_m8x40",
     "washer",
+    "gear_z12_gap",
+    "gear_z24_gap2",
+    "notched_washer",
 ];
 
 impl Part {
@@ -538,6 +596,23 @@ impl Part {
             "washer" => {
                 Part::Washer { outer_diameter: 0.030, hole_diameter: 0.017, thickness: 0.003, segments: 48 }
             }
+            // Gears with teeth cut away: 12 teeth of module 2.5 mm less one; 24 of module 2 mm
+            // less two (48 mm).
+            "gear_z12_gap" => {
+                Part::GapGear { module: 0.0025, teeth: 12, gap: 1, thickness: 0.010, bore_diameter: 0.010 }
+            }
+            "gear_z24_gap2" => {
+                Part::GapGear { module: 0.002, teeth: 24, gap: 2, thickness: 0.008, bore_diameter: 0.012 }
+            }
+            // A 36 mm washer, 12 mm hole, 5 mm thick, with a 30-degree notch 4 mm deep.
+            "notched_washer" => Part::NotchedWasher {
+                outer_diameter: 0.036,
+                hole_diameter: 0.012,
+                thickness: 0.005,
+                notch_deg: 30.0,
+                notch_depth: 0.004,
+                segments: 48,
+            },
             _ => return None,
         })
     }
@@ -569,6 +644,17 @@ impl Part {
             Part::Gear { module, teeth, thickness, bore_diameter } => {
                 spur_gear(module, teeth, thickness, bore_diameter)
             }
+            Part::GapGear { module, teeth, gap, thickness, bore_diameter } => {
+                gap_gear(module, teeth, gap, thickness, bore_diameter)
+            }
+            Part::NotchedWasher {
+                outer_diameter,
+                hole_diameter,
+                thickness,
+                notch_deg,
+                notch_depth,
+                segments,
+            } => notched_washer(outer_diameter, hole_diameter, thickness, notch_deg, notch_depth, segments),
         }
     }
 }
@@ -725,6 +811,24 @@ mod tests {
         check_solid(&tee(0.04, 0.005, 0.025, 0.005, 0.02), (0.04 * 0.005 + 0.025 * 0.005) * 0.02, "tee");
         let gear_area = poly_area(&gear_outline(0.0025, 16)) - ngon_area(0.005, 48);
         check_solid(&spur_gear(0.0025, 16, 0.010, 0.010), gear_area * 0.010, "gear");
+    }
+
+    /// The nearly round builtins are what they are for: turns that look almost the same and
+    /// are not symmetries; the full gear they are cut from has none (its turns are exact).
+    #[test]
+    fn nearly_round_builtins_have_near_symmetries() {
+        use crate::model::{PrepareParams, PreparedModel};
+        for (name, near) in
+            [("gear_z12_gap", true), ("gear_z24_gap2", true), ("notched_washer", true), ("gear_z12", false)]
+        {
+            let model = PreparedModel::prepare(&builtin(name).unwrap(), &PrepareParams::default()).unwrap();
+            assert_eq!(
+                !model.near_symmetries.is_empty(),
+                near,
+                "{name}: {} near-symmetries",
+                model.near_symmetries.len()
+            );
+        }
     }
 
     #[test]
