@@ -21,15 +21,17 @@ use crate::scene::range_image::RangeImage;
 /// of the scan test's tolerance): within it, the two fit the scan alike.
 pub const SWITCH_MARGIN: f64 = 0.01;
 /// A distinct turn replaces the found pose when the [`merit`] of its own samples exceeds the
-/// found pose's by this much (samples' worth): on the eval sets right poses kept against a
-/// distinct turn led by 30 to 150, and the closest call between two wrong ones was 1.2.
+/// found pose's by this much (samples' worth): on the eval sets a well-seen right pose led its
+/// distinct turns by 30 to 150, and the closest call, a barely seen right pose, trailed a
+/// wrong turn by 1.2.
 pub const SWITCH_CONTRAST: f64 = 10.0;
 /// Turned poses closer than this to the kept one (degrees, modulo the part's symmetries) are
 /// the same answer: ICP settles about half the near-symmetries' 30-degree step.
 const DISTINCT_DEG: f64 = 15.0;
 
-/// A found pose checked against its turns: each turned pose gets a short wide ICP, the two
-/// that fit best the whole refinement. Of those, a different answer replaces the found pose
+/// A found pose checked against its turns: each turned pose gets a short wide ICP; the
+/// distinct turn the scan backs most where it differs from the found pose, and the best
+/// overall fit, get the whole refinement. Of those, a different answer replaces the found pose
 /// when the scan backs it clearly better where the two differ ([`SWITCH_CONTRAST`]); failing
 /// that, one of the same answer replaces it when it fits better overall ([`better_turn`]).
 /// Returns the replacement with its scan test.
