@@ -12,7 +12,7 @@ use nalgebra::{Point3, Vector3};
 
 use super::refine::{Stage, around, facing_samples, stage};
 use super::verify::{Support, VerifyParams, verify};
-use crate::geometry::KdIndex;
+use crate::geometry::grid_index::GridIndex;
 use crate::geometry::icp::{IcpParams, IcpTarget, icp_point_to_plane};
 use crate::geometry::transform::{Pose, rotation_error_deg};
 use crate::scene::range_image::RangeImage;
@@ -70,7 +70,9 @@ pub fn resolve_turn(
     // whole, fits alike at every pitch), the samples where a turn differs from the found pose
     // do: the distinct turn the scan backs most there goes to the full refinement beside the
     // best overall fit.
-    let index = KdIndex::new(samples);
+    // The question per sample is only "any of the other pose's samples within a voxel?": the
+    // bounded grid search ICP uses answers it.
+    let index = GridIndex::new(samples, SHARED_VOXELS * voxel);
     let contrast_of = |s: &[Point3<f32>], n: &[Vector3<f32>], turned: &Pose| {
         let (ea, eb, na, nb) = distinct_fits(s, n, &index, turned, pose, scan, params, voxel);
         merit(ea, na) - merit(eb, nb)
@@ -133,12 +135,12 @@ const SHARED_VOXELS: f32 = 1.0;
 
 /// The fit errors of poses `a` and `b` over the samples where their surfaces differ (each
 /// pose's samples farther than [`SHARED_VOXELS`] from the other's surface), with how many
-/// samples each was judged on.
+/// samples each was judged on. `index` holds the model's samples in its own frame.
 #[allow(clippy::too_many_arguments)]
 pub fn distinct_fits(
     samples: &[Point3<f32>],
     normals: &[Vector3<f32>],
-    index: &KdIndex,
+    index: &GridIndex,
     a: &Pose,
     b: &Pose,
     scan: &RangeImage,
@@ -152,7 +154,7 @@ pub fn distinct_fits(
             .iter()
             .map(|s| {
                 let q = (rel * s.cast::<f64>()).cast::<f32>();
-                index.nearest(&q).is_none_or(|n| n.distance > limit)
+                index.nearest_within(&q, limit).is_none()
             })
             .collect()
     };
@@ -257,7 +259,7 @@ mod tests {
         assert!(resolve_turn(&model, &target, &right, &support, &range, &params).is_none());
         // Where the two differ, the scan backs the right one: its own samples fit, the wrong
         // one's do not. A pose shares all its surface with itself.
-        let model_index = KdIndex::new(&samples);
+        let model_index = GridIndex::new(&samples, voxel);
         let (ea, eb, na, nb) =
             distinct_fits(&samples, &normals, &model_index, &right, &wrong, &range, &params, voxel);
         assert!(na > 0 && nb > 0, "{na} / {nb} distinct samples");
@@ -292,7 +294,7 @@ mod tests {
         let params = VerifyParams::for_voxel(voxel);
         let wrong = truth * about(&Vector3::z(), 90f64.to_radians(), Point3::origin());
         let fit = |pose: &Pose| verify(&samples, &normals, pose, &range, &params).0.fit_error;
-        let model_index = KdIndex::new(&samples);
+        let model_index = GridIndex::new(&samples, voxel);
         let (ea, eb, na, nb) =
             distinct_fits(&samples, &normals, &model_index, &truth, &wrong, &range, &params, voxel);
         let contrast = merit(ea, na) - merit(eb, nb);
