@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Same-run comparison of this checkout against an earlier build: builds BASE_REV in a git
 # worktree (once; reused while its binary exists), then runs `focusreg bench` of both binaries
-# alternately on the same sets, ROUNDS times each (base, new, base, new, ...), so that both see
+# alternately on the same sets, ROUNDS times each (base, new, new, base, ...), so that both see
 # the same machine conditions, and prints per set the median and p90 time per scene, the
 # per-stage medians, the ratios new / base, MF of each, and how many scenes got identical
-# predictions.
+# predictions, and the median over scenes of each round's per-scene total ratio (new / base),
+# whose spread says how far this run's machine let the builds' difference be resolved.
 #
 #   scripts/compare.sh BASE_REV SET [SET...]     e.g. scripts/compare.sh 1bd8412 ../shared/bench/dev
 #
@@ -51,7 +52,12 @@ runs=()
 for set in "$@"; do
   name=$(basename "$set")
   for round in $(seq "$ROUNDS"); do
-    for build in base new; do
+    # Base first in odd rounds, new first in even ones (ABBA): on a shared machine the run
+    # second in a pair was measured up to 10 % faster (or slower) than the first with the
+    # same binary in both (BENCHMARKS 37), and a fixed order would credit that to one build.
+    order="base new"
+    [ $((round % 2)) -eq 0 ] && order="new base"
+    for build in $order; do
       bin=$BASE_BIN; models="$BASE_MODELS"
       [ $build = new ] && { bin=$NEW_BIN; models="$ROOT/models"; }
       dir="$OUT/$REV/$name/$build-$round"
@@ -98,6 +104,14 @@ for name, b in by.items():
     for s in STAGES:
         (b50, b90), (n50, n90) = stats["base"][s], stats["new"][s]
         lines.append(f"{s:12} {b50:10.1f} {n50:10.1f} {n50 / b50 if b50 else float('nan'):7.3f}   {b90:10.1f} {n90:10.1f} {n90 / b90 if b90 else float('nan'):7.3f}")
+    # Each round's scenes paired: the spread over rounds is the run-to-run noise.
+    per_round = []
+    for (bp, _), (np_, _) in zip(b["base"], b["new"]):
+        r = sorted(np_[k]["timing_ms"]["total"] / p["timing_ms"]["total"]
+                   for k, p in bp.items() if k in np_ and p.get("timing_ms", {}).get("total"))
+        if r:
+            per_round.append(r[len(r) // 2])
+    lines.append("per-round median of per-scene total ratios: " + " ".join(f"{x:.3f}" for x in per_round))
     mb, mn = stats["base"]["MF"], stats["new"]["MF"]
     lines.append(f"MF base {100 * mb:.2f}, new {100 * mn:.2f}" if mb is not None and mn is not None else "MF: no ground truth")
     base_preds, new_preds = b["base"][0][0], b["new"][0][0]

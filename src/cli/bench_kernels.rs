@@ -228,6 +228,43 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }),
         );
     }
+    time_vote(args.repeats);
     time_focus_network(&args);
     Ok(())
+}
+
+/// Times point-pair voting as matching runs it on one proposal: the built-in bracket's table,
+/// a crop holding the part and a neighbour copy half a diameter away, every third point a
+/// reference. The whole-bench times on a shared machine swing by a third from run to run; a
+/// kernel's median over repeats in one process shows changes of a few percent.
+fn time_vote(repeats: usize) {
+    use focusreg::deadline::Deadline;
+    use focusreg::features::ppf_vote::{VoteModel, VoteParams, VoteScene, partner_index, vote};
+    use focusreg::geometry::transform::rotate_vectors;
+    use focusreg::model::{PrepareParams, PreparedModel};
+    let Some(mesh) = focusreg::synth::shapes::builtin("builtin:bracket") else {
+        return println!("PPF vote: not timed (no built-in bracket)");
+    };
+    let model = match PreparedModel::prepare(&mesh, &PrepareParams::default()) {
+        Ok(m) => m,
+        Err(e) => return println!("PPF vote: not timed ({e})"),
+    };
+    let (mp, mn) = (&model.ppf_points.points, model.ppf_points.normals.as_deref().unwrap_or_default());
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut points = Vec::new();
+    let mut normals = Vec::new();
+    for shift in [0.0, 0.5 * model.diameter] {
+        let pose = Pose::from_parts(Translation3::new(shift, 0.0, 0.5), random_rotation(&mut rng));
+        points.extend(transform_points(&pose, mp));
+        normals.extend(rotate_vectors(&pose, mn));
+    }
+    let index = partner_index(&points);
+    let scene = VoteScene { points: &points, normals: &normals, index: index.as_ref() };
+    let vm = VoteModel { table: &model.ppf, points: mp, normals: mn, diameter: model.diameter as f32 };
+    let refs: Vec<usize> = (0..points.len()).step_by(3).collect();
+    let params = VoteParams { peaks_per_ref: 3, ..VoteParams::default() };
+    let ms = median_ms(repeats.max(9), || {
+        std::hint::black_box(vote(&scene, &vm, &refs, &params, Deadline::NONE).ok());
+    });
+    println!("{:<34} {:>10} {ms:>12.1}", "PPF vote, bracket crop (refs / 3)", points.len());
 }
