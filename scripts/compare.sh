@@ -107,8 +107,9 @@ for name, b in by.items():
     # Each round's scenes paired: the spread over rounds is the run-to-run noise.
     per_round = []
     for (bp, _), (np_, _) in zip(b["base"], b["new"]):
-        r = sorted(np_[k]["timing_ms"]["total"] / p["timing_ms"]["total"]
-                   for k, p in bp.items() if k in np_ and p.get("timing_ms", {}).get("total"))
+        # A failed scene has no timing on one side or the other: it pairs with nothing.
+        total = lambda pred: pred.get("timing_ms", {}).get("total")
+        r = sorted(total(np_[k]) / total(p) for k, p in bp.items() if k in np_ and total(p) and total(np_[k]))
         if r:
             per_round.append(r[len(r) // 2])
     lines.append("per-round median of per-scene total ratios: " + " ".join(f"{x:.3f}" for x in per_round))
