@@ -123,10 +123,7 @@ pub fn verify(
         }
     }
     probe_outline(&nearest, coarse, scan, params.tolerance, &mut s);
-    let seen = s.supported + s.violating + s.unknown;
-    if seen > 0 {
-        s.fit_error = (residual + (s.violating + s.unknown) as f64) / seen as f64;
-    }
+    s.fit_error = fit_error(residual, s.violating + s.unknown, s.supported);
     if s.supported > 0 {
         s.mean_residual = residual / s.supported as f64;
         s.relief = relief(&supported_pts);
@@ -177,20 +174,30 @@ pub fn fit_error_on(
 ) -> (f64, usize) {
     let pts = transform_points(pose, samples);
     let (front, nearest, coarse) = front_samples(&pts, normals, pose, scan, params);
-    let (mut misfit, mut seen) = (0.0f64, 0usize);
+    let (mut residual, mut refuted, mut supported) = (0.0f64, 0usize, 0usize);
     for &i in front.iter().filter(|&&i| counted[i]) {
         let p = &pts[i];
         if p.z > nearest[&cell_key(p, coarse)] + params.tolerance {
             continue;
         }
         match along_ray(scan, p, params.tolerance) {
-            Ray::Supported(d) => misfit += (d / params.tolerance) as f64,
-            Ray::Violating | Ray::Unknown => misfit += 1.0,
-            Ray::Occluded => continue,
+            Ray::Supported(d) => {
+                supported += 1;
+                residual += (d / params.tolerance) as f64;
+            }
+            Ray::Violating | Ray::Unknown => refuted += 1,
+            Ray::Occluded => {}
         }
-        seen += 1;
     }
-    (if seen == 0 { 0.0 } else { misfit / seen as f64 }, seen)
+    (fit_error(residual, refuted, supported), supported + refuted)
+}
+
+/// The mean misfit of the samples the scan judged: a supported one counts its depth
+/// difference in tolerances (`residual` is their sum), a refuted or unseen one counts 1.
+/// [`verify`] and [`fit_error_on`] both score by it.
+fn fit_error(residual: f64, refuted: usize, supported: usize) -> f64 {
+    let seen = supported + refuted;
+    if seen == 0 { 0.0 } else { (residual + refuted as f64) / seen as f64 }
 }
 
 /// What the scan shows along the ray of a model sample at `p`.
