@@ -23,8 +23,10 @@ pub const SWITCH_MARGIN: f64 = 0.01;
 /// A distinct turn replaces the found pose when the [`merit`] of its own samples exceeds the
 /// found pose's by this much (samples' worth): on the eval sets a well-seen right pose led its
 /// distinct turns by 30 to 150, and the closest call, a barely seen right pose, trailed a
-/// wrong turn by 1.2.
-pub const SWITCH_CONTRAST: f64 = 10.0;
+/// wrong turn by 1.2. Where the telling surface faces away, the right turn leads a wrong pose
+/// by little too (a coupling found 117 degrees off, seen whole: 4.0), so the bar sits at 3,
+/// 2.5 times that closest call, not at 10 (BENCHMARKS.md section 38).
+pub const SWITCH_CONTRAST: f64 = 3.0;
 /// Turned poses closer than this to the kept one (degrees, modulo the part's symmetries) are
 /// the same answer: ICP settles about half the near-symmetries' 30-degree step.
 const DISTINCT_DEG: f64 = 15.0;
